@@ -1,15 +1,19 @@
 """Seeded Monte Carlo of a scenario: the summary of every seed and their aggregate, as a table and JSON.
 
 Usage:
-  python benchmarks/campaign.py [SCENARIO] --seeds 1-5 [--set key=value ...] [--json FILE]
+  python benchmarks/campaign.py [SCENARIO] --seeds 1-5 [--set key=value ...] [--jobs N] [--json FILE]
 e.g. ``python benchmarks/campaign.py default --seeds 1-5 --set nav.prediction=imu``.
-Each run is the same ``run()`` the command line calls (no files written).
+Each run is the same ``run()`` the command line calls (no files written); ``--jobs`` runs that many
+seeds at once in separate processes (the machine's cores are shared: 2 at most). benchmarks/consistency.py
+reuses :func:`run_seeds` and the command-line options.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 
 import numpy as np
 import yaml
@@ -32,7 +36,8 @@ COLUMNS = [
 ]
 
 
-def _seeds(text: str) -> list[int]:
+def parse_seeds(text: str) -> list[int]:
+    """``"1-5,8"`` -> ``[1, 2, 3, 4, 5, 8]``."""
     out = []
     for part in text.split(","):
         a, _, b = part.partition("-")
@@ -40,22 +45,44 @@ def _seeds(text: str) -> list[int]:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("scenario", nargs="?", default=None)
-    ap.add_argument("--seeds", default="1-5")
-    ap.add_argument("--set", action="append", default=[], help="override, e.g. nav.prediction=imu")
-    ap.add_argument("--json", default=None)
-    args = ap.parse_args()
-    overrides = {}
-    for item in args.set:
+def parse_overrides(items: list[str]) -> dict:
+    """``["nav.prediction=imu"]`` -> ``{"nav.prediction": "imu"}`` (values read as YAML)."""
+    out = {}
+    for item in items:
         key, _, value = item.partition("=")
-        overrides[key] = yaml.safe_load(value)
-    summaries = []
-    for seed in _seeds(args.seeds):
-        cfg = resolve_scenario(args.scenario, {**overrides, "seed": seed})
-        summaries.append(run(cfg, write=False).summary)
-    table = Table(title=f"campaign {args.scenario or 'default'} {overrides or ''}")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def add_arguments(ap: argparse.ArgumentParser, seeds: str) -> None:
+    """The options every campaign script takes: scenario, seeds, overrides, parallel jobs, JSON output."""
+    ap.add_argument("scenario", nargs="?", default=None, help="shipped scenario name or YAML file (default mission)")
+    ap.add_argument("--seeds", default=seeds, help="e.g. 1-5 or 1,3,7")
+    ap.add_argument("--set", action="append", default=[], help="override, e.g. nav.prediction=imu")
+    ap.add_argument("--jobs", type=int, default=1, help="seeds run at once in separate processes")
+    ap.add_argument("--json", default=None, help="write the results here")
+
+
+def run_seed(scenario: str | None, overrides: dict, seed: int, extract=None) -> tuple[dict, object]:
+    """One seed: ``(summary, extract(log, summary))`` (``None`` without ``extract``)."""
+    cfg = resolve_scenario(scenario, {**overrides, "seed": seed})
+    r = run(cfg, write=False)
+    return r.summary, (extract(r.log, r.summary) if extract is not None else None)
+
+
+def run_seeds(scenario: str | None, overrides: dict, seeds: list[int], *, jobs: int = 1,
+              extract=None) -> list[tuple[dict, object]]:
+    """:func:`run_seed` for every seed, in order; ``jobs`` > 1 runs them in that many processes
+    (``extract`` must then be a module-level function, so that it pickles)."""
+    one = partial(run_seed, scenario, overrides, extract=extract)
+    if jobs <= 1 or len(seeds) <= 1:
+        return [one(s) for s in seeds]
+    with ProcessPoolExecutor(max_workers=min(jobs, len(seeds))) as ex:
+        return list(ex.map(one, seeds))
+
+
+def summary_table(summaries: list[dict], title: str) -> Table:
+    table = Table(title=title)
     table.add_column("seed")
     for name, _ in COLUMNS:
         table.add_column(name, justify="right")
@@ -63,7 +90,16 @@ def main() -> None:
         table.add_row(str(s["seed"]), *(f"{f(s):.3f}" if isinstance(f(s), float) else f(s) for _, f in COLUMNS))
     numeric = [(n, f) for n, f in COLUMNS if isinstance(f(summaries[0]), float)]
     table.add_row("mean", *(f"{np.mean([f(s) for s in summaries]):.3f}" if (n, f) in numeric else "" for n, f in COLUMNS))
-    Console().print(table)
+    return table
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(ap, seeds="1-5")
+    args = ap.parse_args()
+    overrides = parse_overrides(args.set)
+    summaries = [s for s, _ in run_seeds(args.scenario, overrides, parse_seeds(args.seeds), jobs=args.jobs)]
+    Console().print(summary_table(summaries, f"campaign {args.scenario or 'default'} {overrides or ''}"))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(summaries, fh, indent=1)

@@ -10,12 +10,12 @@ the navigator has predicted past it. The onboard side only ever sees the message
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from evnav import frames
-from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V
+from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR
 from evnav.nav.eskf import error_state, nees
 from evnav.nav.strapdown import NominalState
 from evnav.sensors.imu import G0
@@ -27,6 +27,8 @@ from evnav.sim.log import Recorder
 RECORD_EVERY_S = 0.1
 POINTS_EVERY_PROFILES = 6  # profiles kept for the 3-D plot of measured points
 POINTS_STRIDE = 16
+_NO_INFO = np.full((6, 6), math.nan)  # fix rows without a matcher information (no match)
+_NO_DX = np.full(N_ERR, math.nan)  # fix rows without an applied correction (of the 15 navigation states)
 
 
 @dataclass
@@ -57,6 +59,7 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False) -> O
     stride = max(1, s.model.vertices_T.shape[0] // 20000)
     rec.add_points("model_vertices_T", s.model.vertices_T[::stride])
     record_every = max(1, int(round(RECORD_EVERY_S / dt)))
+    _record_model(rec, s)
 
     truth = s.truth0
     mass0 = truth.mass_kg
@@ -136,9 +139,13 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False) -> O
                         rec.add_points("laser_pts_T", frames.apply(T_TS, prof.pts_S[::POINTS_STRIDE]))
                     report = nav.on_profile(prof)
                     if report is not None:
+                        ex = report.extra
+                        info, dx = ex.get("info"), ex.get("dx")
                         rec.add("fix", report.t, accepted=report.accepted, nis=report.nis, dof=report.dof,
                                 n_points=report.n_points, observed=report.observed,
-                                rms_m=float(report.extra.get("rms_m", math.nan)), reason=report.reason)
+                                rms_m=float(ex.get("rms_m", math.nan)), reason=report.reason,
+                                info=_NO_INFO if info is None else np.asarray(info, dtype=float),
+                                dx=_NO_DX if dx is None else np.asarray(dx, dtype=float)[:N_ERR])
                 pending = []
 
             if (k + 1) % record_every == 0:
@@ -151,6 +158,20 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False) -> O
     mass1 = mass0 - propellant
     dv = layout.isp_s * G0 * math.log(mass0 / mass1)
     return Outcome(rec, propellant, dv, n_profiles)
+
+
+def _record_model(rec: Recorder, s: Setup) -> None:
+    """What an offline bound needs of the filter's model and the thrusters (sim/crb.py): the filter's
+    prediction, mean motion [rad/s], noise densities and initial covariance; the thrusters' nominal
+    directions in B and thrust [N]; the control period [s]."""
+    ekf, layout = s.navigator.ekf, s.vehicle.layout
+    rec.set_attr("nav_prediction", ekf.prediction)
+    rec.set_attr("nav_mean_motion_rad_s", float(ekf.n))
+    rec.set_attr("nav_noise", asdict(ekf.noise))
+    rec.set_attr("nav_P0", np.asarray(ekf.P).tolist())
+    rec.set_attr("thruster_dirs_B", np.asarray(layout.dirs_B).tolist())
+    rec.set_attr("thrust_N", float(layout.thrust_N))
+    rec.set_attr("control_period_s", s.control_every * s.dt)
 
 
 def _profiles(s: Setup, pending) -> list:

@@ -3,6 +3,12 @@
 Errors are estimate minus truth, taken after ``settle_s`` (30 s by default); standoff is the true
 distance from the vehicle's centre to the nearest point of the as-built surface; speed the true speed
 in the orbit frame.
+
+For pooling over runs (benchmarks/consistency.py) the summary also carries sums: of the NEES samples
+after ``settle_s`` (``nees_sum``, ``nees_count``) and of the NIS of every fix whose NIS the update
+computed, accepted or gated (``nis_sum``, ``nis_dof_sum``, ``nis_count``): for a consistent filter the
+pooled NIS sum is chi-square with the pooled dof (innovations are independent), docs/conventions.md
+sec. 9. Bias errors at the end are given in deg/h and ug per axis and over the filter's 1 sigma.
 """
 
 from __future__ import annotations
@@ -12,6 +18,10 @@ from scipy.stats import chi2
 
 from evnav.messages import N_ERR
 from evnav.nav.navigator import NO_DATA
+from evnav.sensors.imu import G0
+
+DEG_PER_H = 180.0 / np.pi * 3600.0  # [deg/h] per [rad/s]
+UG = 1e-6 * G0  # [m/s^2] per [ug]
 
 
 def _rms(x: np.ndarray) -> float:
@@ -31,8 +41,10 @@ def summarize(log: dict, *, duration_s: float, seed: int, wall_time_s: float, se
     accepted = np.asarray(fix["accepted"], bool) if fix["t"].size else np.zeros(0, bool)
     # a window without enough points is no fix at all; a failed or gated match is a rejected fix
     with_data = np.asarray(fix["reason"]) != NO_DATA if fix["t"].size else np.zeros(0, bool)
-    nis = np.asarray(fix["nis"])[accepted] if fix["t"].size else np.zeros(0)
-    dof = np.asarray(fix["dof"])[accepted] if fix["t"].size else np.zeros(0)
+    nis_all = np.asarray(fix["nis"], float) if fix["t"].size else np.zeros(0)
+    dof_all = np.asarray(fix["dof"]) if fix["t"].size else np.zeros(0, int)
+    nis, dof = nis_all[accepted], dof_all[accepted]
+    tested = np.isfinite(nis_all) & (dof_all > 0)  # accepted or gated: the update computed the NIS
     status = np.asarray(log["nav"]["status"])
     dt_rec = float(np.median(np.diff(err["t"]))) if err["t"].size > 1 else 0.0
     time_in = {s: float(np.sum(status == s) * dt_rec) for s in ("tracking", "degraded", "lost")}
@@ -58,7 +70,17 @@ def summarize(log: dict, *, duration_s: float, seed: int, wall_time_s: float, se
         "b_a_sigma_final": [float(v) for v in err["sigma_b_a"][-1]],
         "b_g_err_final": [float(v) for v in err["b_g_err"][-1]],
         "b_g_sigma_final": [float(v) for v in err["sigma_b_g"][-1]],
+        "nees_sum": float(np.sum(nees)),
+        "nees_count": int(nees.size),
+        "nis_sum": float(np.sum(nis_all[tested])),
+        "nis_dof_sum": int(np.sum(dof_all[tested])),
+        "nis_count": int(np.sum(tested)),
     }
+    for name, scale, unit in (("b_g", DEG_PER_H, "deg_h"), ("b_a", 1.0 / UG, "ug")):
+        e, sig = np.asarray(err[f"{name}_err"][-1], float), np.asarray(err[f"sigma_{name}"][-1], float)
+        nav[f"{name}_err_final_{unit}"] = [float(v) for v in e * scale]
+        nav[f"{name}_sigma_final_{unit}"] = [float(v) for v in sig * scale]
+        nav[f"{name}_err_over_sigma_final"] = [float(v) for v in e / sig]
     # Two-sided 95 % interval of the time-averaged NEES if the samples were independent (a guide only).
     n_eff = max(1, int(np.sum(keep) // 10))
     nav["nees_interval_95"] = [float(chi2.ppf(0.025, N_ERR * n_eff) / n_eff), float(chi2.ppf(0.975, N_ERR * n_eff) / n_eff)]

@@ -1,0 +1,257 @@
+"""Posterior Cramér–Rao bound of the navigation error along a recorded run (offline, from the log).
+
+For additive Gaussian noise the posterior CRB (Tichavský, Muravchik & Nehorai 1998, eq. 21–23)
+propagates the information ``J_k`` of the state with the Jacobians of the dynamics and of the
+measurements. For the filter's error-state model, linear and Gaussian once the trajectory is given,
+evaluated along the TRUE trajectory it is the Kalman covariance recursion, here in covariance form::
+
+    P <- Phi P Phi^T + Qd                      (eq. 10 at the true attitude, rate and commanded thrust)
+    P^-1 <- P^-1 + H^T Lambda H                (every fix: the matcher's information, eq. 11-13)
+
+with ``P_0`` the filter's initial covariance (``J_0 = P_0^-1``). ``Phi`` and ``Qd`` come from
+:func:`evnav.nav.eskf.error_transition` with the filter's :class:`ProcessNoise`, once per control
+period with that period's mean commanded specific force and mean squared specific force (as the
+filter's covariance blocks), at the true attitude and the true body rate taken from the attitude
+increment. ``Lambda`` is the matcher's noise-only information of every converged match, accepted or
+gated: no error floor, no gate, no projection. With ``prediction="model"`` the accelerometers are a
+measurement as in the filter (docs/conventions.md, sec. 10): every control period
+``z = db_a + s_B / T + n_bar``, ``Var(n_bar) = sigma_a^2 / T``, with the integrated sensed
+acceleration error ``s_B`` carried as three extra states over the period (the correlated-noise
+update of the filter, written as an augmentation).
+
+The bound is what no estimator of this model can beat given the fixes' point noise; the achieved
+error also contains what the information ignores (as-built deviation, scan assembly), which is why
+the filter adds its floor. Left out: the fix's coupling to the prediction that assembled its scan
+(a property of the estimator, not of the measurements), and with ``prediction="imu"`` the true
+specific force in ``Phi`` is taken as the commanded one (the thrust errors are a few per cent).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from evnav import frames
+from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR, ImuSample
+from evnav.nav.eskf import ProcessNoise, error_transition, predict_cov
+from evnav.nav.strapdown import NominalState, attitude_step, hill_discrete, round_dt
+from evnav.sensors.imu import G0
+from evnav.sim.log import read_log
+
+_NA = N_ERR + 3  # error state and the integrated sensed acceleration error s_B of the period
+_S = slice(N_ERR, _NA)
+_I3 = np.eye(3)
+
+
+@dataclass(frozen=True)
+class Bound:
+    """The bound at the control-period boundaries ``t`` [s] (K+1,): ``P_diag`` (K+1, 15) the variances
+    of the error state (layout ``IDX_*``) after the updates at each boundary; ``n_fixes`` the fixes used."""
+
+    t: np.ndarray
+    P_diag: np.ndarray
+    n_fixes: int
+
+    @property
+    def sigma_pos_O(self) -> np.ndarray:
+        """(K+1, 3) [m]"""
+        return np.sqrt(self.P_diag[:, IDX_P])
+
+    @property
+    def sigma_att_B(self) -> np.ndarray:
+        """(K+1, 3) [rad]"""
+        return np.sqrt(self.P_diag[:, IDX_TH])
+
+
+def commanded_force(on_time_s: np.ndarray, dirs_B: np.ndarray, thrust_N: float, mass_kg: np.ndarray,
+                    period_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and mean squared commanded specific force of each control period.
+
+    Thruster ``i`` gives ``thrust_N dirs_B[i]`` from the period's start for ``on_time_s[k, i]`` [s]
+    (clipped to ``[0, period_s]``); ``mass_kg`` (K,). Returns ``f_mean`` (K, 3) [m/s^2] and
+    ``f_sq`` (K,) [m^2/s^4], the time mean of ``|f|^2`` over the period (not ``|f_mean|^2``: pulses).
+    """
+    on = np.clip(np.asarray(on_time_s, dtype=float), 0.0, period_s)
+    F = thrust_N * np.asarray(dirs_B, dtype=float)  # (N, 3) [N]
+    m = np.asarray(mass_kg, dtype=float)
+    if on.ndim != 2 or on.shape[1] != F.shape[0] or m.shape != on.shape[:1]:
+        raise ValueError(f"thruster on-times {on.shape}, directions {F.shape} and masses {m.shape} do not fit")
+    order = np.argsort(on, axis=1)
+    o = np.take_along_axis(on, order, axis=1)  # ascending on-times
+    active = np.cumsum(F[order][:, ::-1], axis=1)[:, ::-1]  # force of thrusters j.. (still on in segment j)
+    seg = np.diff(o, axis=1, prepend=0.0)  # segment j = [o_(j-1), o_(j))
+    f_sq = np.einsum("kj,kjc,kjc->k", seg, active, active) / (m**2 * period_s)
+    return (on @ F) / (m[:, None] * period_s), f_sq
+
+
+def interpolate_attitude(t_rows: np.ndarray, q_rows: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``q_OB`` (len(t), 4) at times ``t`` [s] from rows at ``t_rows``: normalised linear interpolation
+    between neighbouring rows, extrapolated from the first or last two outside them."""
+    t_rows, q_rows = np.asarray(t_rows, float), np.asarray(q_rows, float)
+    if t_rows.size < 2 or q_rows.shape != (t_rows.size, 4):
+        raise ValueError(f"attitude rows: {t_rows.size} times and {q_rows.shape} quaternions; need >= 2 and (N, 4)")
+    i = np.clip(np.searchsorted(t_rows, t) - 1, 0, t_rows.size - 2)
+    a = (np.asarray(t, float) - t_rows[i]) / (t_rows[i + 1] - t_rows[i])
+    q0, q1 = q_rows[i], q_rows[i + 1]
+    q1 = np.where(np.sum(q0 * q1, axis=1, keepdims=True) < 0.0, -q1, q1)
+    q = q0 + a[:, None] * (q1 - q0)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def body_increment(q0: np.ndarray, q1: np.ndarray, n: float, dt: float) -> np.ndarray:
+    """``dtheta_B`` [rad] with ``q1 = exp(-omega_IO_O dt) ⊗ q0 ⊗ exp(dtheta_B)`` (eq. 6, exact step of
+    :func:`strapdown.attitude_step`): the body's inertial rotation over ``dt`` [s]."""
+    qo = np.array([math.cos(0.5 * n * dt), 0.0, math.sin(0.5 * n * dt), 0.0])  # rotation by +n dt about y_O
+    return frames.log_quat(frames.quat_mul(frames.quat_conj(q0), frames.quat_mul(frames.quat_conj(qo), q1)))
+
+
+def _joseph(P: np.ndarray, Hx: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Kalman covariance update ``(I - KH) P (I - KH)^T + K R K^T``, ``K = P H^T S^-1`` (eq. 11, 13)."""
+    C = P @ Hx.T
+    S = Hx @ C + R
+    K = np.linalg.solve(0.5 * (S + S.T), C.T).T
+    A = np.eye(P.shape[0]) - K @ Hx
+    P = A @ P @ A.T + K @ R @ K.T
+    return 0.5 * (P + P.T)
+
+
+def _info_rows(info: np.ndarray) -> np.ndarray:
+    """``L^T H`` (k, 18) with ``L L^T = info`` (6x6 in ``[dp_O, dtheta_B]``): ``k`` unit-noise
+    measurements carrying the information of the positive eigen-directions."""
+    lam, V = np.linalg.eigh(0.5 * (info + info.T))
+    keep = lam > 1e-12 * max(float(lam[-1]), 0.0)
+    Lt = (V[:, keep] * np.sqrt(lam[keep])).T
+    Hx = np.zeros((Lt.shape[0], _NA))
+    Hx[:, IDX_P] = Lt[:, 0:3]
+    Hx[:, IDX_TH] = Lt[:, 3:6]
+    return Hx
+
+
+def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq: np.ndarray,
+                  fix_t: np.ndarray, fix_info: np.ndarray, P0: np.ndarray, noise: ProcessNoise, n: float,
+                  prediction: str = "model") -> Bound:
+    """The bound over the periods ``[t[k], t[k+1]]`` (``t`` (K+1,) [s]) of the true attitude ``q_OB``
+    (K+1, 4) at the boundaries, with the mean commanded specific force ``f_cmd_B`` (K, 3) [m/s^2] and
+    its mean square ``f_cmd_sq`` (K,) [m^2/s^4] over each period.
+
+    A fix at ``fix_t[j]`` [s] with information ``fix_info[j]`` (6x6 in ``[dp_O, dtheta_B]``) enters
+    at the first boundary not before it (fixes are taken at the ends of control periods), before the
+    accelerometer update of the period that ended there (the loop's order). ``P0`` (15x15) is the
+    prior at ``t[0]``; ``noise``, ``n`` [rad/s] and ``prediction`` those of the filter.
+    """
+    t = np.asarray(t, dtype=float)
+    K = t.size - 1
+    q_OB, f_cmd_B, f_cmd_sq = (np.asarray(a, dtype=float) for a in (q_OB, f_cmd_B, f_cmd_sq))
+    if K < 1 or np.any(np.diff(t) <= 0.0):
+        raise ValueError(f"bound boundaries t must be at least two increasing times, got {t.size} values")
+    if q_OB.shape != (K + 1, 4) or f_cmd_B.shape != (K, 3) or f_cmd_sq.shape != (K,):
+        raise ValueError(f"bound inputs: q_OB {q_OB.shape}, f_cmd_B {f_cmd_B.shape}, f_cmd_sq {f_cmd_sq.shape} "
+                         f"for {K} periods")
+    if prediction not in ("imu", "model"):
+        raise ValueError(f"prediction={prediction!r} must be 'imu' or 'model'")
+    fix_t = np.asarray(fix_t, dtype=float)
+    fix_info = np.asarray(fix_info, dtype=float).reshape(-1, 6, 6)
+    ok = np.isfinite(fix_info).all(axis=(1, 2))
+    at = np.searchsorted(t, fix_t[ok] - 1e-6)  # first boundary at or after each fix
+    fixes_at: dict[int, list[np.ndarray]] = {}
+    for k, info in zip(at, fix_info[ok]):
+        if 1 <= k <= K:
+            fixes_at.setdefault(int(k), []).append(info)
+    model = prediction == "model"
+    P = np.zeros((_NA, _NA))
+    P[:N_ERR, :N_ERR] = np.asarray(P0, dtype=float)
+    out = np.empty((K + 1, N_ERR))
+    out[0] = np.diag(P)[:N_ERR]
+    zero = np.zeros(3)
+    for k in range(K):
+        T = round_dt(t[k + 1] - t[k])
+        dth = body_increment(q_OB[k], q_OB[k + 1], n, T)
+        nom = NominalState(t[k], zero, zero, q_OB[k], zero, zero)  # truth: no bias left in rate or force
+        imu = ImuSample(t[k] + T, T, dth / T, f_cmd_B[k])
+        Phi, Qd = error_transition(nom, imu, n, noise, prediction=prediction, f_cmd_B=f_cmd_B[k],
+                                   f_cmd_sq=f_cmd_sq[k])
+        P[:N_ERR, :N_ERR] = predict_cov(P[:N_ERR, :N_ERR], Phi, Qd)
+        if model:  # sec. 10: E[dx s^T] <- Phi E[dx s^T] + q_s^2 [Gamma C_m; 0], Var(s) += q_s^2 T
+            qs2 = noise.sensed_psd(float(f_cmd_sq[k]))
+            qm, _ = attitude_step(tuple(q_OB[k]), n, T, *dth)
+            X = Phi @ P[:N_ERR, _S]
+            X[0:6] += qs2 * (hill_discrete(n, T)[1] @ frames.quat_to_dcm(np.array(qm)))
+            P[:N_ERR, _S] = X
+            P[_S, :N_ERR] = X.T
+            P[_S, _S] += qs2 * T * _I3
+        for info in fixes_at.get(k + 1, ()):
+            Hx = _info_rows(info)
+            if Hx.shape[0]:
+                P = _joseph(P, Hx, np.eye(Hx.shape[0]))
+        if model:  # accelerometers over the period: z = db_a + s / T + n_bar
+            Hx = np.zeros((3, _NA))
+            Hx[:, IDX_BA] = _I3
+            Hx[:, _S] = _I3 / T
+            P = _joseph(P, Hx, (noise.sigma_a**2 / T) * _I3)
+            P[_S, :] = 0.0  # a new period: s starts at zero
+            P[:, _S] = 0.0
+        out[k + 1] = np.diag(P)[:N_ERR]
+    return Bound(t, out, int(sum(len(v) for v in fixes_at.values())))
+
+
+def bound_from_log(log) -> Bound:
+    """:func:`posterior_crb` of a run, from its log (:func:`evnav.sim.log.read_log` or
+    ``Recorder.to_log``): the true attitude and mass (channel ``truth``), the thruster on-times
+    (``thrusters``), the fixes' information (``fix.info``) and the filter's model (attributes written
+    by :func:`evnav.sim.loop.closed_loop`). ``ValueError`` naming what is missing."""
+    a, truth, thr = log["attrs"], log["truth"], log["thrusters"]
+    period = float(a["control_period_s"])
+    t = np.append(thr["t"], thr["t"][-1] + period)
+    q = interpolate_attitude(truth["t"], truth["q_OB"], t)
+    mass = np.interp(thr["t"], truth["t"], truth["mass_kg"])
+    f, f_sq = commanded_force(thr["on_time_s"], np.array(a["thruster_dirs_B"]), float(a["thrust_N"]), mass, period)
+    fix = log["fix"] if "fix" in log else {"t": np.zeros(0), "info": np.zeros((0, 6, 6))}
+    return posterior_crb(t, q, f, f_sq, fix["t"], fix["info"], np.array(a["nav_P0"]), ProcessNoise(**a["nav_noise"]),
+                         float(a["nav_mean_motion_rad_s"]), a["nav_prediction"])
+
+
+def bound_from_file(path) -> Bound:
+    """:func:`bound_from_log` of a run's ``timeseries.h5``."""
+    return bound_from_log(read_log(path))
+
+
+def sigma_at(bound: Bound, t: np.ndarray) -> np.ndarray:
+    """The bound's sigma ``(len(t), 15)`` at times ``t`` [s]: the last boundary at or before each."""
+    i = np.clip(np.searchsorted(bound.t, np.asarray(t, float) + 1e-9) - 1, 0, bound.t.size - 1)
+    return np.sqrt(bound.P_diag[i])
+
+
+def _rms(x: np.ndarray, axis=0):
+    return np.sqrt(np.mean(np.square(x), axis=axis))
+
+
+def compare(bound: Bound, log, settle_s: float = 30.0) -> dict:
+    """The bound next to the achieved error and the filter's own sigma, after ``settle_s`` [s] (as the
+    run summary: at most half the run). RMS over time per O axis for position [m] and per B axis for
+    attitude [deg], and of the norm (``*_rss``: ``sqrt(mean trace)`` for the bound); the bound's bias
+    sigma at the end [ug, deg/h]; ``*_ratio`` = achieved / bound."""
+    err = log["err"]
+    settle = min(settle_s, 0.5 * float(err["t"][-1]))
+    kb, ke = bound.t >= settle, err["t"] >= settle
+    out = {"n_fixes": bound.n_fixes, "settle_s": settle}
+    for name, b_sig, e_key, s_key, scale in (
+            ("pos", bound.sigma_pos_O[kb], "pos_err_O", "sigma_pos_O", 1.0),
+            ("att", bound.sigma_att_B[kb], "att_err_B", "sigma_att_B", 180.0 / math.pi)):
+        unit = "m" if name == "pos" else "deg"
+        crb = _rms(b_sig) * scale
+        ach = _rms(err[e_key][ke]) * scale
+        out[f"crb_{name}_rms_{unit}"] = crb.tolist()
+        out[f"err_{name}_rms_{unit}"] = ach.tolist()
+        out[f"filter_{name}_sigma_rms_{unit}"] = (_rms(err[s_key][ke]) * scale).tolist()
+        rss_b = float(np.sqrt(np.mean(np.sum(b_sig**2, axis=1)))) * scale
+        rss_e = float(np.sqrt(np.mean(np.sum(err[e_key][ke] ** 2, axis=1)))) * scale
+        out[f"crb_{name}_rss_{unit}"] = rss_b
+        out[f"err_{name}_rss_{unit}"] = rss_e
+        out[f"{name}_rss_ratio"] = rss_e / rss_b
+        out[f"{name}_rms_ratio"] = (ach / crb).tolist()
+    out["crb_b_a_sigma_final_ug"] = (np.sqrt(bound.P_diag[-1, IDX_BA]) / (1e-6 * G0)).tolist()
+    out["crb_b_g_sigma_final_deg_h"] = np.degrees(np.sqrt(bound.P_diag[-1, IDX_BG]) * 3600.0).tolist()
+    out["crb_vel_rss_mps"] = float(np.sqrt(np.mean(np.sum(bound.P_diag[kb][:, IDX_V], axis=1))))
+    return out
