@@ -86,8 +86,16 @@ class NavConfig(_Model):
     init_pos_err_m: float = Field(0.02, ge=0.0, le=1.0, description="initial position error per axis")
     init_att_err_deg: float = Field(0.5, ge=0.0, le=30.0, description="initial attitude error per axis")
     init_vel_err_mps: float = Field(0.001, ge=0.0, le=0.1)
-    fix_floor_pos_mm: float = Field(2.0, ge=0.0, le=100.0, description="fix error floor the point info ignores")
+    fix_floor_pos_mm: float = Field(0.5, ge=0.0, le=100.0, description="white fix error the point info ignores")
     fix_floor_att_deg: float = Field(0.3, ge=0.0, le=10.0)
+    fix_error_pos_mm: float = Field(2.0, ge=0.0, le=100.0, description="correlated fix error (shape model), 1-sigma")
+    fix_error_att_deg: float = Field(0.3, ge=0.0, le=10.0)
+    fix_error_length_m: float = Field(0.5, gt=0.0, le=100.0, description="distance over which it decorrelates")
+    fix_info_scale: float = Field(0.01, gt=0.0, le=1.0, description="share of the point information a fix keeps")
+    fix_prior_frac: float = Field(
+        0.3, ge=0.0, le=1.0, description="a fix's sigma is at least this share of the prior's in each direction"
+    )
+    fix_assembly_errors: bool = Field(True, description="fixes carry how the prediction's errors bend the scan")
     gate_prob: float = Field(0.9999, gt=0.5, lt=1.0)
     min_cos_incidence: float = Field(
         0.0, ge=0.0, lt=1.0,
@@ -98,6 +106,44 @@ class NavConfig(_Model):
         description="matched directions need this share of the points' information (rotation per 0.1 m)",
     )
     sigma_point_mm: float = Field(0.5, gt=0.0, le=50.0, description="point-to-plane residual sigma")
+    match_latency_s: float = Field(
+        0.2, ge=0.0, le=5.0, description="a scan's fix is ready this long after its reference time (matcher thread)"
+    )
+
+
+class LegConfig(_Model):
+    """One leg of a multi-leg path (:class:`evnav.control.path.Leg`); standoff and speed default to
+    the guidance values."""
+
+    start_T: tuple[float, float, float] = Field(description="guide-line start on (or near) the surface [m]")
+    end_T: tuple[float, float, float] = Field(description="guide-line end [m]")
+    up_T: tuple[float, float, float] = Field(description="side the surface is seen from")
+    standoff_m: float | None = Field(None, ge=0.4, le=0.9)
+    speed_mps: float | None = Field(None, gt=0.0, le=0.076)
+    smooth_m: float = Field(0.5, ge=0.0, le=2.0, description="feature-smoothing scale (cross-track width)")
+    reach_m: float | None = Field(None, gt=0.0, le=10.0, description="cast height rays from this far above the guide line")
+    extend_m: float = Field(0.0, ge=0.0, le=2.0, description="follow the surface this far past both ends (curved legs)")
+    blend_m: float = Field(0.0, ge=0.0, le=2.0, description="this leg's end and the next's start replaced by the blend")
+
+    @field_validator("start_T", "end_T", "up_T")
+    @classmethod
+    def _finite(cls, v):
+        if not all(abs(x) < float("inf") for x in v):
+            raise ValueError(f"must be three finite numbers, got {list(v)}")
+        return v
+
+    @model_validator(mode="after")
+    def _geometry(self):
+        d = [b - a for a, b in zip(self.start_T, self.end_T)]
+        length = sum(x * x for x in d) ** 0.5
+        if length < 0.1:
+            raise ValueError(f"leg {list(self.start_T)} -> {list(self.end_T)} is {length:.3f} m long (needs >= 0.1 m)")
+        up = self.up_T
+        n_up = sum(x * x for x in up) ** 0.5
+        cross = (up[1] * d[2] - up[2] * d[1], up[2] * d[0] - up[0] * d[2], up[0] * d[1] - up[1] * d[0])
+        if n_up == 0.0 or sum(x * x for x in cross) ** 0.5 < 0.1 * n_up * length:
+            raise ValueError(f"up_T {list(up)} must point away from the surface, not along the leg {[round(x, 3) for x in d]}")
+        return self
 
 
 class GuidanceConfig(_Model):
@@ -105,6 +151,21 @@ class GuidanceConfig(_Model):
     speed_mps: float = Field(0.03, gt=0.0, le=0.076)
     start_T: tuple[float, float, float] | None = None
     heading_T: tuple[float, float, float] | None = None
+    legs: list[LegConfig] | None = Field(
+        None, min_length=1, description="multi-leg path in T, flown in order (None: one straight pass)"
+    )
+
+    @model_validator(mode="after")
+    def _one_path(self):
+        if self.legs is not None and (self.start_T is not None or self.heading_T is not None):
+            raise ValueError("give guidance.legs or guidance.start_T/heading_T, not both")
+        legs = self.legs or []
+        for k, leg in enumerate(legs):  # a blend takes blend_m from each of the two legs it joins
+            used = (legs[k - 1].blend_m if k > 0 else 0.0) + (leg.blend_m if k < len(legs) - 1 else 0.0)
+            length = sum((q - p) ** 2 for p, q in zip(leg.start_T, leg.end_T)) ** 0.5
+            if used > length - 0.05:
+                raise ValueError(f"legs.{k}: blends take {used:.3f} m of its {length:.3f} m (blend_m too long)")
+        return self
 
 
 class ControlConfig(_Model):

@@ -82,7 +82,10 @@ class PoseFix:
     The pose refers to the scan's reference time ``t`` [s]. ``info`` is the 6×6 information matrix of
     the error ``[dp_O (m), dtheta_B (rad)]`` with ``p_true = p_O + dp_O``,
     ``q_true = q_OB ⊗ exp(dtheta_B)``. Directions the scan does not constrain have (near) zero
-    information; ``observed`` is the number of constrained directions.
+    information; ``observed`` is the number of constrained directions. ``sens`` (6×6, or None for
+    none) is how the fix moves with the errors of the prediction that assembled the scan: the fix
+    error ``fix ⊖ truth`` is ``sens @ [dv_O (m/s), dtheta_B (rad)]`` plus noise, ``dv``, ``dtheta`` the
+    prediction's errors (truth ⊖ estimate) at ``t`` (:mod:`evnav.nav.assembly_error`).
     """
 
     t: float
@@ -93,10 +96,15 @@ class PoseFix:
     rms_m: float
     converged: bool
     observed: int = 6
+    sens: np.ndarray | None = None
 
     def __post_init__(self):
         for k in ("p_O", "q_OB", "info"):
             object.__setattr__(self, k, _ro(getattr(self, k)))
+        if self.sens is not None:
+            object.__setattr__(self, "sens", _ro(self.sens))
+            if self.sens.shape != (6, 6) or not np.isfinite(self.sens).all():
+                raise ValueError(f"pose fix sens has shape {self.sens.shape} or is not finite; expected 6x6")
 
 
 @dataclass(frozen=True)

@@ -192,12 +192,17 @@ def _guide_frame(model: TargetModel, start_T, heading_T, up_T, L: float):
     return start, h, u, np.cross(h, u)
 
 
-def _surface_profile(model: TargetModel, G, u, w, smooth: float, ds: float) -> tuple[np.ndarray, np.ndarray]:
+def _surface_profile(model: TargetModel, G, u, w, smooth: float, ds: float,
+                     reach: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Steps 2–3: robust surface height ζ(s) above the guide points ``G`` (along u) [m] and the
-    smoothed cross slope tan α (s)."""
+    smoothed cross slope tan α (s). Rays start ``reach`` [m] above ``G`` along u (None: clear of
+    the bounding box, so the first surface seen from outside is the one followed)."""
     offs = np.linspace(-0.5 * smooth, 0.5 * smooth, _N_LINES) if smooth > 0 else np.zeros(1)
-    corners = np.array(np.meshgrid(*model.bounds_T.T, indexing="ij")).reshape(3, -1).T
-    D = max(0.0, float(((corners - G[0]) @ u).max())) + 1.0  # ray origins clear of the bounding box
+    if reach is None:
+        corners = np.array(np.meshgrid(*model.bounds_T.T, indexing="ij")).reshape(3, -1).T
+        D = max(0.0, float(((corners - G[0]) @ u).max())) + 1.0  # ray origins clear of the bounding box
+    else:
+        D = reach
     origins = G[None] + offs[:, None, None] * w + D * u
     t, _, _ = model.cast_rays(origins.reshape(-1, 3), np.broadcast_to(-u, (origins.size // 3, 3)))
     t = t.reshape(len(offs), len(G))
@@ -244,23 +249,44 @@ def plan_pass(model: TargetModel, start_T=None, heading_T=None, *, length_m: flo
     sample spacing, ``smooth_m`` [m] the feature-smoothing scale (0: none). Raises
     ``ValueError`` if a guide ray misses the surface. See the module docstring for the method.
     """
+    speed = _positive("speed_mps", speed_mps)
+    if speed > MAX_SPEED_MPS:
+        raise ValueError(f"speed_mps = {speed} exceeds the vehicle limit {MAX_SPEED_MPS} m/s")
+    curve = surface_curve(model, start_T, heading_T, up_T, length_m=length_m, standoff_m=standoff_m,
+                          spacing_m=spacing_m, smooth_m=smooth_m)
+    return InspectionPath(*curve, speed, float(standoff_m))
+
+
+def surface_curve(model: TargetModel, start_T, heading_T, up_T, *, length_m: float, standoff_m: float,
+                  spacing_m: float = 0.01, smooth_m: float = 0.5, reach_m: float | None = None,
+                  extend_m: float = 0.0):
+    """Steps 1–5 of the module docstring for one guide line (arguments as :func:`plan_pass`).
+
+    ``reach_m`` [m]: cast the height rays from this far above the guide line along ``up_T``
+    instead of from outside the bounding box (for a surface under an overhang, e.g. the hull
+    below the radiator; the guide line must then lie within ``reach_m`` of the surface).
+    ``extend_m`` [m]: follow the surface this far beyond both ends and keep only the guide line's
+    span, so that the smoothing sees the surface past the ends (curved along track, the ends'
+    heights and normals are otherwise flattened toward the end values). Returns ``(s [m], p_T [m], normal_T, surface_T [m])`` sampled uniformly in arc length.
+    """
     L = _positive("length_m", length_m)
     standoff = float(standoff_m)
     if not STANDOFF_RANGE_M[0] <= standoff <= STANDOFF_RANGE_M[1]:
         raise ValueError(f"standoff_m = {standoff_m} outside the working range {STANDOFF_RANGE_M} m")
-    speed = _positive("speed_mps", speed_mps)
-    if speed > MAX_SPEED_MPS:
-        raise ValueError(f"speed_mps = {speed} exceeds the vehicle limit {MAX_SPEED_MPS} m/s")
     spacing = _positive("spacing_m", spacing_m)
     if spacing > L / 2:
         raise ValueError(f"spacing_m = {spacing} too coarse for length_m = {L}")
     smooth = _positive("smooth_m", smooth_m, allow_zero=True)
+    reach = None if reach_m is None else _positive("reach_m", reach_m)
+    n_ext = int(round(_positive("extend_m", extend_m, allow_zero=True) / spacing))
 
     start, h, u, w = _guide_frame(model, start_T, heading_T, up_T, L)
     s = np.linspace(0.0, L, int(round(L / spacing)) + 1)
     ds = s[1] - s[0]
+    if n_ext:
+        s = np.concatenate([-ds * np.arange(n_ext, 0, -1), s, L + ds * np.arange(1, n_ext + 1)])
     G = start + s[:, None] * h
-    height, slope = _surface_profile(model, G, u, w, smooth, ds)
+    height, slope = _surface_profile(model, G, u, w, smooth, ds, reach)
     # step 4: dilation by r cos α along track, offset -r sin α along w across track
     cos_a = 1.0 / np.sqrt(1.0 + slope**2)
     H = _dilate(height, standoff * cos_a, ds)
@@ -268,6 +294,8 @@ def plan_pass(model: TargetModel, start_T=None, heading_T=None, *, length_m: flo
         H = gaussian_filter1d(H, 0.5 * smooth / ds, mode="nearest")
     normal = _normalize_rows(u[None] - np.gradient(H, ds)[:, None] * h - slope[:, None] * w)
     P = G + H[:, None] * u - (standoff * slope * cos_a)[:, None] * w
+    span = slice(n_ext, len(s) - n_ext)
+    P, normal, G, height = P[span], normal[span], G[span], height[span]
 
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])  # step 5
     s_u = np.linspace(0.0, arc[-1], max(3, int(round(arc[-1] / spacing)) + 1))
@@ -275,4 +303,4 @@ def plan_pass(model: TargetModel, start_T=None, heading_T=None, *, length_m: flo
     def resample(a: np.ndarray) -> np.ndarray:
         return np.column_stack([np.interp(s_u, arc, a[:, k]) for k in range(3)])
 
-    return InspectionPath(s_u, resample(P), resample(normal), resample(G + height[:, None] * u), speed, standoff)
+    return s_u, resample(P), resample(normal), resample(G + height[:, None] * u)

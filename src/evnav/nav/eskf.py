@@ -2,238 +2,37 @@
 
 Error state (15, layout ``messages.IDX_*``): ``dx = [dp_O, dv_O, dtheta_B, db_a, db_g]`` with
 ``p = p^ + dp``, ``v = v^ + dv``, ``q = q^ ⊗ exp(dtheta)``, ``b = b^ + db`` (truth ⊖ estimate).
-The derivation of every block is in docs/conventions.md, sec. 6-8. Vocabulary as in filterpy:
+The derivation of every block is in docs/conventions.md, sec. 6-10. Vocabulary as in filterpy:
 ``x`` (nominal), ``P``, ``F``/``Phi``, ``Q``, ``H``, ``R``, ``K``, ``y``, ``S``.
 
-- :func:`error_transition` gives ``Phi``, the exact Jacobian of one :func:`strapdown.predict` step
-  (checked block by block against finite differences in tests/test_eskf.py), and ``Qd``;
 - :func:`pose_update` fuses a :class:`messages.PoseFix` through its information matrix, keeping the
   prior in directions the fix does not constrain (projected update), with a chi-square gate;
-- :class:`ErrorStateEKF` holds ``x`` and ``P`` and may propagate ``P`` over blocks of samples;
-  with ``prediction="model"`` eq. 5 is driven by the commanded thrust and the accelerometers are a
-  measurement (:meth:`ErrorStateEKF.update_accel`, correlated-noise update; docs/conventions.md, sec. 10).
+- :class:`ErrorStateEKF` holds ``x`` and ``P``, propagates ``P`` with :mod:`evnav.nav.transition`
+  over blocks of samples, and may carry six more states: the fix error that the shape model's
+  as-built deviation causes, a first-order Gauss-Markov process over the distance flown
+  (docs/navigation.md, "Correlated fix errors"); with ``prediction="model"`` eq. 5 is driven by
+  the commanded thrust and the accelerometers are a measurement (:meth:`ErrorStateEKF.update_accel`,
+  correlated-noise update; docs/conventions.md, sec. 10).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve, expm
+from scipy.linalg import cho_factor, cho_solve
 from scipy.stats import chi2
 
 from evnav.frames import exp_quat, log_quat, quat_conj, quat_mul, skew
-from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR, ImuSample, NavState, PoseFix, FixReport
+from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR, FixReport, NavState, PoseFix
 from evnav.nav import strapdown as sd
+from evnav.nav.transition import (  # noqa: F401  (error_transition, ProcessNoise: part of this module's API)
+    ProcessNoise, _check_prediction, _transition, error_transition, predict_cov,
+)
 
 _I3 = np.eye(3)
-
-
-@dataclass(frozen=True)
-class ProcessNoise:
-    """IMU noise densities (eq. 1-4), unmodelled accelerations and the thrust-error model.
-
-    ``sigma_g`` [rad/s/sqrt(Hz)] angle random walk, ``sigma_a`` [m/s^2/sqrt(Hz)] velocity random walk,
-    ``sigma_bg`` [rad/s^2/sqrt(Hz)] and ``sigma_ba`` [m/s^3/sqrt(Hz)] bias random walks, ``q_acc``
-    [m/s^2/sqrt(Hz)] white acceleration in O that the accelerometers do not sense (gravity-model and
-    linearisation error of eq. 5), in both predictions.
-
-    Model prediction only (docs/conventions.md, sec. 10): ``q_model`` [m/s^2/sqrt(Hz)] white
-    non-gravitational acceleration the model does not know but the accelerometers sense (differential
-    drag, solar pressure, plume impingement); ``thrust_frac_sigma`` [-] 1σ relative error of a commanded
-    impulse (magnitude and direction, isotropic); ``thrust_corr_s`` [s] how long one thrust error lasts
-    (a control period). The thrust error is white acceleration of PSD
-    ``(thrust_frac_sigma |f_cmd|)^2 thrust_corr_s``: over a sample the velocity variance grows by
-    ``(thrust_frac_sigma |f_cmd|)^2 thrust_corr_s dt``, and a pulse lasting ``thrust_corr_s`` gets
-    exactly ``(thrust_frac_sigma |dv_cmd|)^2`` (shorter pulses get more: conservative).
-    """
-
-    sigma_g: float
-    sigma_a: float
-    sigma_bg: float
-    sigma_ba: float
-    q_acc: float = 0.0
-    q_model: float = 1e-6
-    thrust_frac_sigma: float = 0.03
-    thrust_corr_s: float = 0.1
-
-    def __post_init__(self):
-        for k in ("sigma_g", "sigma_a", "sigma_bg", "sigma_ba", "q_acc", "q_model", "thrust_frac_sigma",
-                  "thrust_corr_s"):
-            v = getattr(self, k)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"process noise {k}={v!r} must be finite and non-negative")
-
-    def sensed_psd(self, f_sq: float) -> float:
-        """PSD [m^2/s^4/Hz] of the model prediction's acceleration error that the accelerometers sense,
-        for a mean squared commanded specific force ``f_sq`` [m^2/s^4]:
-        ``q_model^2 + thrust_frac_sigma^2 thrust_corr_s f_sq``."""
-        return self.q_model**2 + self.thrust_frac_sigma**2 * self.thrust_corr_s * f_sq
-
-
-@lru_cache(maxsize=64)
-def _transition_constants(n: float, dt: float, noise: ProcessNoise):
-    """Per-``dt`` parts of ``Phi`` and ``Qd`` (docs/conventions.md, sec. 7). Read-only arrays.
-
-    ``Qd`` of the translation comes from Van Loan (1978) on ``[dp; dv; db_a(O axes)]`` driven by the
-    accelerometer white noise plus ``q_acc`` and the accelerometer bias walk; both are isotropic, so
-    only the cross block ``E[dx_h db_a^T]`` depends on the attitude (right factor ``C_OB``).
-    """
-    Phi_h, Gam = sd.hill_discrete(n, dt)
-    Phi0 = np.eye(N_ERR)
-    Phi0[0:6, 0:6] = Phi_h
-    qa = noise.sigma_a**2 + noise.q_acc**2
-    F9 = np.zeros((9, 9))
-    F9[0:6, 0:6] = sd.hill_matrix(n)
-    F9[3:6, 6:9] = -_I3
-    Qc9 = np.diag([0.0, 0.0, 0.0, qa, qa, qa] + [noise.sigma_ba**2] * 3)
-    M = np.zeros((18, 18))
-    M[0:9, 0:9] = -F9 * dt
-    M[0:9, 9:18] = Qc9 * dt
-    M[9:18, 9:18] = F9.T * dt
-    E = expm(M)  # Van Loan: Qd = Phi @ E12, Phi = E22^T
-    Qd9 = E[9:18, 9:18].T @ E[0:9, 9:18]
-    Qd9 = 0.5 * (Qd9 + Qd9.T)
-    Q0 = np.zeros((N_ERR, N_ERR))
-    Q0[0:6, 0:6] = Qd9[0:6, 0:6]
-    Q0[IDX_BA, IDX_BA] = noise.sigma_ba**2 * dt * _I3
-    sg2, sbg2 = noise.sigma_g**2, noise.sigma_bg**2
-    # attitude and gyro bias: d(dtheta)/dt = -db_g - n_g, d(db_g)/dt = n_bg (rotation by the body
-    # rate over one step neglected in these terms: relative error |omega| dt)
-    Q0[IDX_TH, IDX_TH] = (sg2 * dt + sbg2 * dt**3 / 3.0) * _I3
-    Q0[IDX_TH, IDX_BG] = Q0[IDX_BG, IDX_TH] = -0.5 * sbg2 * dt**2 * _I3
-    Q0[IDX_BG, IDX_BG] = sbg2 * dt * _I3
-    X = Qd9[0:6, 6:9].copy()
-    for a in (Phi0, Gam, Q0, X):
-        a.setflags(write=False)
-    return Phi0, Gam, Q0, X
-
-
-def _rot_jr_floats(ax: float, ay: float, az: float) -> list[float]:
-    """Row-major entries of ``exp_so3(a)^T`` then ``Jr(a)`` (18 floats) (Solà 2017, eq. 77 and 183).
-
-    With ``K = skew(a)``, ``K^2 = a a^T - |a|^2 I``: ``R = I + c1 K + c2 K^2``, ``Jr = I - c2 K + c3 K^2``.
-    """
-    t2 = ax * ax + ay * ay + az * az
-    if t2 < 1e-8:  # series, error below |a|^4 / 120
-        c1, c2, c3 = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
-    else:
-        t = math.sqrt(t2)
-        sn, cs = math.sin(t), math.cos(t)
-        c1, c2, c3 = sn / t, (1.0 - cs) / t2, (t - sn) / (t2 * t)
-    xx, yy, zz, xy, xz, yz = ax * ax - t2, ay * ay - t2, az * az - t2, ax * ay, ax * az, ay * az
-    # R^T = I - c1 K + c2 K^2
-    return [1.0 + c2 * xx, c1 * az + c2 * xy, -c1 * ay + c2 * xz,
-            -c1 * az + c2 * xy, 1.0 + c2 * yy, c1 * ax + c2 * yz,
-            c1 * ay + c2 * xz, -c1 * ax + c2 * yz, 1.0 + c2 * zz,
-            1.0 + c3 * xx, c2 * az + c3 * xy, -c2 * ay + c3 * xz,
-            -c2 * az + c3 * xy, 1.0 + c3 * yy, c2 * ax + c3 * yz,
-            c2 * ay + c3 * xz, -c2 * ax + c3 * yz, 1.0 + c3 * zz]
-
-
-@lru_cache(maxsize=64)
-def _model_constants(n: float, dt: float, noise: ProcessNoise):
-    """Per-``dt`` parts of ``Phi`` and ``Qd`` of the model prediction (docs/conventions.md, sec. 10).
-
-    ``Phi0``, ``Gamma`` as in :func:`_transition_constants`; ``Qr`` the attitude, bias blocks of ``Qd``
-    (``db_a`` no longer drives the translation); ``Qu`` the translation block of ``Qd`` for a white
-    acceleration of unit PSD in O (Van Loan on eq. 5), scaled by the PSD of the step. Read-only.
-    """
-    Phi0, Gam, Q0, _ = _transition_constants(n, dt, noise)
-    Qr = Q0.copy()
-    Qr[0:6, 0:6] = 0.0
-    F6 = sd.hill_matrix(n)
-    M = np.zeros((12, 12))
-    M[0:6, 0:6] = -F6 * dt
-    M[3:6, 9:12] = _I3 * dt
-    M[6:12, 6:12] = F6.T * dt
-    E = expm(M)
-    Qu = E[6:12, 6:12].T @ E[0:6, 6:12]
-    Qu = 0.5 * (Qu + Qu.T)
-    for a in (Qr, Qu):
-        a.setflags(write=False)
-    return Phi0, Gam, Qr, Qu
-
-
-def _transition(nominal: sd.NominalState, n: float, dt: float, tx: float, ty: float, tz: float,
-                fx: float, fy: float, fz: float, noise: ProcessNoise, q2: float | None = None):
-    """``(Phi, Qd, Gamma, C_m)`` of one step from floats: body increment ``(tx, ty, tz)`` [rad], the
-    body specific force ``(fx, fy, fz)`` [m/s^2] that drives eq. 5 (``f_m - b_a`` or ``f_cmd``).
-    ``q2`` None: accelerometer prediction (sec. 7); else the model prediction (sec. 10) with white
-    acceleration of PSD ``q2`` [m^2/s^4/Hz] in O."""
-    qm, _ = sd.attitude_step(nominal.q_OB.tolist(), n, dt, tx, ty, tz)
-    CF = np.array(list(sd.dcm_floats(qm)) + [0.0, -fz, fy, fz, 0.0, -fx, -fy, fx, 0.0]).reshape(2, 3, 3)
-    Cm = CF[0]
-    M = -(Cm @ CF[1])  # -C_m skew(f)
-    RJ = np.array(_rot_jr_floats(tx, ty, tz) + _rot_jr_floats(0.5 * tx, 0.5 * ty, 0.5 * tz)).reshape(4, 3, 3)
-    B = np.empty((3, 9))
-    B[:, 0:3] = M @ RJ[2]
-    B[:, 6:9] = (-0.5 * dt) * (M @ RJ[3])
-    if q2 is None:
-        Phi0, Gam, Q0, X = _transition_constants(n, dt, noise)
-        B[:, 3:6] = -Cm
-    else:
-        Phi0, Gam, Q0, Qu = _model_constants(n, dt, noise)
-        B[:, 3:6] = 0.0  # sec. 10: the accelerometer bias does not drive the model prediction
-    Phi = Phi0.copy()
-    Phi[0:6, 6:15] = Gam @ B
-    Phi[IDX_TH, IDX_TH] = RJ[0]
-    Phi[IDX_TH, IDX_BG] = -dt * RJ[1]
-    Qd = Q0.copy()
-    if q2 is None:
-        Xc = X @ Cm
-        Qd[0:6, IDX_BA] = Xc
-        Qd[IDX_BA, 0:6] = Xc.T
-    else:
-        Qd[0:6, 0:6] = q2 * Qu
-    return Phi, Qd, Gam, Cm
-
-
-def error_transition(nominal: sd.NominalState, imu: ImuSample, n: float, noise: ProcessNoise, *,
-                     prediction: str = "imu", f_cmd_B=None, f_cmd_sq: float | None = None
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """``(Phi, Qd)`` (15x15 each) of the error state over the step ``nominal.t -> imu.t``.
-
-    ``Phi`` is the Jacobian of :func:`strapdown.predict` (``prediction="imu"``) or of
-    :func:`strapdown.predict_commanded` (``"model"``) with respect to the error state at the start
-    (docs/conventions.md, sec. 7 and 10)::
-
-        Phi_hh = expm(A dt)                          Phi_h,th = Gamma M R(dth/2)^T
-        Phi_h,ba = -Gamma C_m  ("imu"), 0 ("model")  Phi_h,bg = -Gamma M (dt/2) Jr(dth/2)
-        Phi_th,th = R(dth)^T                         Phi_th,bg = -dt Jr(dth)
-
-    with ``dth = (omega_m - b_g) dt``, ``C_m = C_OB`` at mid-interval, ``M = -C_m skew(f)``,
-    ``f = f_m - b_a`` ("imu") or ``f_cmd_B`` [m/s^2] ("model", zero if None), ``Gamma`` the held-input
-    integral of eq. 5. ``Qd`` from the noise densities in ``noise``; in "model" the thrust error uses
-    ``f_cmd_sq`` [m^2/s^4], the mean of ``|f_cmd|^2`` over the step (default ``|f_cmd_B|^2``).
-    """
-    dt = sd.step_dt(nominal.t, imu)
-    wx, wy, wz, fx, fy, fz = sd.imu_floats(imu)
-    gx, gy, gz = nominal.b_g.tolist()
-    tx, ty, tz = (wx - gx) * dt, (wy - gy) * dt, (wz - gz) * dt
-    if prediction == "imu":
-        ax, ay, az = nominal.b_a.tolist()
-        return _transition(nominal, n, dt, tx, ty, tz, fx - ax, fy - ay, fz - az, noise)[:2]
-    _check_prediction(prediction)
-    cx, cy, cz = (0.0, 0.0, 0.0) if f_cmd_B is None else sd.force_floats(f_cmd_B)
-    f_sq = cx * cx + cy * cy + cz * cz if f_cmd_sq is None else float(f_cmd_sq)
-    if not (math.isfinite(f_sq) and f_sq >= 0.0):
-        raise ValueError(f"mean squared commanded specific force f_cmd_sq={f_cmd_sq!r} must be finite and >= 0")
-    q2 = noise.q_acc**2 + noise.sensed_psd(f_sq)
-    return _transition(nominal, n, dt, tx, ty, tz, cx, cy, cz, noise, q2)[:2]
-
-
-def _check_prediction(prediction) -> None:
-    if prediction not in ("imu", "model"):
-        raise ValueError(f"prediction={prediction!r} must be 'imu' or 'model'")
-
-
-def predict_cov(P: np.ndarray, Phi: np.ndarray, Qd: np.ndarray) -> np.ndarray:
-    """``P+ = Phi P Phi^T + Qd`` (eq. 10), symmetrised."""
-    P = Phi @ P @ Phi.T + Qd
-    return 0.5 * (P + P.T)
+IDX_FIX = slice(N_ERR, N_ERR + 6)  # fix-error states [position O; attitude B] of the augmented filter
 
 
 @lru_cache(maxsize=128)
@@ -265,7 +64,8 @@ def pose_residual(nominal: sd.NominalState, p_fix: np.ndarray, q_fix: np.ndarray
 def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
     """Gated EKF update (eq. 11-13) with Joseph covariance and the ESKF reset. ``y = z - H 0``.
 
-    ``M = E[dx v^T]`` (15xk): correlation of the prior error with the measurement noise ``v``
+    ``P`` is 15x15 or, with the fix-error states, 21x21 (``dx`` as long; :func:`inject` takes its first
+    15). ``M = E[dx v^T]`` (nxk): correlation of the prior error with the measurement noise ``v``
     (docs/conventions.md, sec. 10; Simon 2006, sec. 7.1), None for none. Returns
     ``(nominal, P, report, A)`` with ``A = G (I - K H)`` the map of the prior error onto the new one
     (None when gated).
@@ -286,24 +86,32 @@ def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
     # eq. 13 in Joseph form, (I - KH) P (I - KH)^T + K R K^T [- (I - KH) M K^T - K M^T (I - KH)^T]:
     # stays symmetric positive definite for any gain and under rounding; the short form (I - KH) P does
     # not when a fix is far more precise than the prior (mm fixes on cm priors).
-    IKH = np.eye(N_ERR) - K @ H
+    IKH = np.eye(P.shape[0]) - K @ H
     P = IKH @ P @ IKH.T + K @ R @ K.T
     if M is not None:
         X = IKH @ M @ K.T
         P = P - X - X.T
     # reset (Solà 2017, eq. 287): G = blockdiag(I, I, I - skew(dtheta)/2, I, I)
-    G = np.eye(N_ERR)
+    G = np.eye(P.shape[0])
     G[IDX_TH, IDX_TH] -= 0.5 * skew(dx[IDX_TH])
     P = G @ P @ G.T
     P = 0.5 * (P + P.T)
     return inject(nominal, dx), P, {**rep, "accepted": True, "reason": "accepted", "dx": dx}, G @ IKH
 
 
-def _pose_H(U_t: np.ndarray) -> np.ndarray:
-    """``U^T H`` for ``H`` selecting ``[dp_O, dtheta_B]`` out of the 15 error states."""
-    H = np.zeros((U_t.shape[0], N_ERR))
+def _pose_H(U_t: np.ndarray, n: int = N_ERR, sens: np.ndarray | None = None) -> np.ndarray:
+    """``U^T H`` for ``H`` selecting ``[dp_O, dtheta_B]`` out of the ``n`` error states, plus the
+    fix's assembly sensitivity ``sens`` (6x6 on ``[dv_O, dtheta_B]``, :class:`messages.PoseFix`) and,
+    when ``n`` is 21, the fix error ``IDX_FIX`` (the fix measures the pose plus its error)."""
+    H = np.zeros((U_t.shape[0], n))
     H[:, IDX_P] = U_t[:, 0:3]
     H[:, IDX_TH] = U_t[:, 3:6]
+    if sens is not None:
+        US = U_t @ sens
+        H[:, IDX_V] = US[:, 0:3]
+        H[:, IDX_TH] += US[:, 3:6]
+    if n > N_ERR:
+        H[:, IDX_FIX] = U_t
     return H
 
 
@@ -355,8 +163,9 @@ def pose_update(nominal: sd.NominalState, P: np.ndarray, fix: PoseFix, gate_prob
 
 
 def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_eig_min, char_length_m,
-                 max_prior_sigma_m=np.inf):
-    """:func:`pose_update` that also returns the error map ``A`` of :func:`_kalman_update`."""
+                 max_prior_sigma_m=np.inf, b_fix=None, info_scale=1.0, prior_frac=0.0):
+    """:func:`pose_update` that also returns the error map ``A`` of :func:`_kalman_update`. With a
+    21x21 ``P`` the fix measures the pose plus the fix error whose estimate is ``b_fix`` (6,)."""
     p_fix, q_fix = _check_pose(fix.p_O, fix.q_OB)
     info = np.asarray(fix.info, dtype=float)
     if info.shape != (6, 6) or not np.all(np.isfinite(info)):
@@ -376,16 +185,19 @@ def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_ei
         return nominal, P, {**base, "nis": float("nan"), "dof": 0, "gate": float("nan"),
                             "accepted": False, "reason": "no direction observed"}, None
     U_t = V[:, keep].T * d  # rows u_i^T = v_i^T D
-    H_k = _pose_H(U_t)
+    n = P.shape[0]
+    H_k = _pose_H(U_t, n, fix.sens)
     narrow = np.sqrt(np.einsum("ij,jk,ik->i", H_k, P, H_k)) <= max_prior_sigma_m
     if not narrow.any():
         return nominal, P, {**base, "nis": float("nan"), "dof": 0, "gate": float("nan"), "accepted": False,
                             "reason": "ambiguous: prior wider than max_prior_sigma_m in every observed direction"}, None
     U_t, lam_k = U_t[narrow], lam[keep][narrow]
     R_floor = np.array([floor_pos_m**2] * 3 + [floor_att_rad**2] * 3)
-    R_k = np.diag(1.0 / lam_k) + (U_t * R_floor) @ U_t.T
-    y = U_t @ pose_residual(nominal, p_fix, q_fix)
-    nom, P, rep, A = _kalman_update(nominal, P, y, _pose_H(U_t), R_k, gate_prob)
+    prior_var = np.einsum("ij,jk,ik->i", H_k, P, H_k)[narrow]
+    R_k = np.diag(1.0 / (info_scale * lam_k) + prior_frac**2 * prior_var) + (U_t * R_floor) @ U_t.T
+    z = pose_residual(nominal, p_fix, q_fix)
+    y = U_t @ (z if b_fix is None else z - b_fix)
+    nom, P, rep, A = _kalman_update(nominal, P, y, _pose_H(U_t, n, fix.sens), R_k, gate_prob)
     return nom, P, {**base, **rep}, A
 
 
@@ -406,27 +218,51 @@ class ErrorStateEKF:
     every sample); ``P`` is brought up to date before every update and whenever it is read (``P``,
     ``nav_state``), so reading it every sample makes the blocks single samples. The default 10 keeps
     100 Hz prediction at about a quarter of the per-sample cost, within 1e-5 (correlation units) of it.
-    ``gate_prob`` gates pose fixes and accelerometer blocks; remaining keywords: :func:`pose_update`.
+    ``gate_prob`` gates pose fixes and accelerometer blocks; ``floor_*`` are white fix-error floors,
+    remaining keywords: :func:`pose_update`.
+
+    ``fix_error_pos_m`` [m], ``fix_error_att_rad`` [rad] (1σ per axis, either non-zero) and
+    ``fix_error_length_m`` [m] add the fix error as six states ``IDX_FIX`` (``[p_O; theta_B]``): the
+    error the shape model's as-built deviation puts into every fix, alike for fixes taken close
+    together. It decorrelates with the distance flown, ``rho = exp(-|dp| / length)`` per block,
+    ``b <- rho b``, ``P_bb <- rho^2 P_bb + (1 - rho^2) sigma^2`` (first-order Gauss-Markov); a fix
+    measures ``pose + b`` (Bryson and Henrikson 1968; Bar-Shalom et al. 2001, sec. 8.3). ``P`` is the
+    15x15 marginal either way.
     """
 
     def __init__(self, nominal: sd.NominalState, P0: np.ndarray, n: float, noise: ProcessNoise, *,
                  prediction: str = "imu", cov_every: int = 10, gate_prob: float = 0.9999,
                  floor_pos_m: float = 1e-3, floor_att_rad: float = 1e-3, info_eig_min: float = 100.0,
-                 char_length_m: float = 0.5, max_prior_sigma_m: float = np.inf):
+                 char_length_m: float = 0.5, max_prior_sigma_m: float = np.inf, fix_error_pos_m: float = 0.0,
+                 fix_error_att_rad: float = 0.0, fix_error_length_m: float = 0.5, info_scale: float = 1.0,
+                 prior_frac: float = 0.0):
         P0 = np.array(P0, dtype=float)
         if P0.shape != (N_ERR, N_ERR) or not np.all(np.isfinite(P0)):
             raise ValueError(f"initial covariance P0 has shape {P0.shape} or is not finite; expected 15x15")
         if cov_every < 1:
             raise ValueError(f"cov_every={cov_every!r} must be at least 1")
         _check_prediction(prediction)
+        for k, v in (("fix_error_pos_m", fix_error_pos_m), ("fix_error_att_rad", fix_error_att_rad)):
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{k}={v!r} must be finite and non-negative")
+        if not (math.isfinite(fix_error_length_m) and fix_error_length_m > 0.0):
+            raise ValueError(f"fix_error_length_m={fix_error_length_m!r} must be positive")
         self.x = nominal
-        self._P = 0.5 * (P0 + P0.T)
+        self._fix_var = np.array([fix_error_pos_m**2] * 3 + [fix_error_att_rad**2] * 3)
+        self._fix_length = float(fix_error_length_m)
+        self._aug = bool(self._fix_var.any())
+        self._nx = N_ERR + 6 if self._aug else N_ERR
+        self._P = np.zeros((self._nx, self._nx))
+        self._P[:N_ERR, :N_ERR] = 0.5 * (P0 + P0.T)
+        if self._aug:
+            self._P[IDX_FIX, IDX_FIX] = np.diag(self._fix_var)
+        self.b_fix = np.zeros(6)  # estimate of the fix error (zero without the fix-error states)
         self.n = float(n)
         self.noise = noise
         self.cov_every = int(cov_every)
         self.update_kw = dict(gate_prob=gate_prob, floor_pos_m=floor_pos_m, floor_att_rad=floor_att_rad,
                               info_eig_min=info_eig_min, char_length_m=char_length_m,
-                              max_prior_sigma_m=max_prior_sigma_m)
+                              max_prior_sigma_m=max_prior_sigma_m, info_scale=info_scale, prior_frac=prior_frac)
         self._omega_IO_O = sd.omega_IO_O(self.n)
         self._last_omega_m = np.zeros(3)
         self._start = nominal  # state at the start of the pending covariance block
@@ -444,9 +280,15 @@ class ErrorStateEKF:
 
     @property
     def P(self) -> np.ndarray:
-        """Error-state covariance at ``x.t`` (15x15)."""
+        """Error-state covariance at ``x.t`` (15x15; the marginal of the 21 states with fix errors)."""
         self._flush()
-        return self._P
+        return self._P[:N_ERR, :N_ERR] if self._aug else self._P
+
+    @property
+    def P_fix(self) -> np.ndarray:
+        """Covariance of the fix-error estimate ``b_fix`` (6x6; zeros without the fix-error states)."""
+        self._flush()
+        return self._P[IDX_FIX, IDX_FIX].copy() if self._aug else np.zeros((6, 6))
 
     @property
     def prediction(self) -> str:
@@ -471,7 +313,7 @@ class ErrorStateEKF:
     def _reset_accel_block(self) -> None:
         self._acc_t0 = self.x.t
         self._acc = [0.0] * 7  # sums over the accelerometer block: f_m dt (3), f_cmd dt (3), |f_cmd|^2 dt
-        self._cxs = None  # E[dx s_B^T] (15x3), s_B the sensed acceleration error integrated over the block
+        self._cxs = None  # E[dx s_B^T] (nx3), s_B the sensed acceleration error integrated over the block
 
     def predict(self, imu: ImuSample, f_cmd_B=None) -> None:
         """Propagate the nominal state with one IMU sample (eq. 5-6) and, per block, ``P`` (eq. 10).
@@ -519,23 +361,44 @@ class ErrorStateEKF:
             qs2 = noise.sensed_psd(s6 * k)
             Phi, Qd, Gam, Cm = _transition(x0, self.n, T, tx, ty, tz, s3 * k, s4 * k, s5 * k, noise,
                                            noise.q_acc**2 + qs2)
-            # sec. 10: E[dx s_B^T] <- Phi E[dx s_B^T] + [Gamma C_m; 0] q_s^2
-            c = np.zeros((N_ERR, 3)) if self._cxs is None else Phi @ self._cxs
-            c[0:6] += qs2 * (Gam @ Cm)
-            self._cxs = c
         else:
             ax, ay, az = x0.b_a.tolist()
             Phi, Qd, _, _ = _transition(x0, self.n, T, tx, ty, tz, s3 * k - ax, s4 * k - ay, s5 * k - az, noise)
-        self._P = predict_cov(self._P, Phi, Qd)
+        if self._aug:  # fix error: Gauss-Markov over the distance flown in the block
+            rho = math.exp(-math.dist(self.x.p_O.tolist(), x0.p_O.tolist()) / self._fix_length)
+            P, X = self._P, IDX_FIX
+            Pn = np.empty_like(P)
+            Pn[:N_ERR, :N_ERR] = predict_cov(P[:N_ERR, :N_ERR], Phi, Qd)
+            Pn[:N_ERR, X] = rho * (Phi @ P[:N_ERR, X])
+            Pn[X, :N_ERR] = Pn[:N_ERR, X].T
+            Pn[X, X] = rho * rho * P[X, X] + np.diag((1.0 - rho * rho) * self._fix_var)
+            self._P = Pn
+            self.b_fix = rho * self.b_fix
+        else:
+            self._P = predict_cov(self._P, Phi, Qd)
+        if self._model:
+            # sec. 10: E[dx s_B^T] <- Phi E[dx s_B^T] + [Gamma C_m; 0] q_s^2 (fix error: rho E[b s_B^T])
+            c = np.zeros((self._nx, 3))
+            if self._cxs is not None:
+                c[:N_ERR] = Phi @ self._cxs[:N_ERR]
+                if self._aug:
+                    c[IDX_FIX] = rho * self._cxs[IDX_FIX]
+            c[0:6] += qs2 * (Gam @ Cm)
+            self._cxs = c
         self._pending = 0
         self._sum = [0.0] * 7
 
-    def update_pose(self, fix: PoseFix) -> FixReport:
-        """Fuse a pose fix at the current time (the caller propagates to ``fix.t`` first)."""
+    def update_pose(self, fix: PoseFix, *, guard: bool = True) -> FixReport:
+        """Fuse a pose fix at the current time (the caller propagates to ``fix.t`` first);
+        ``guard=False`` skips the ambiguity guard (a fix whose ambiguity was resolved by acquisition)."""
         self._flush()
-        self.x, self._P, rep, A = _pose_update(self.x, self._P, fix, **self.update_kw)
-        if A is not None and self._cxs is not None:
-            self._cxs = A @ self._cxs
+        kw = self.update_kw if guard else {**self.update_kw, "max_prior_sigma_m": np.inf}
+        self.x, self._P, rep, A = _pose_update(self.x, self._P, fix, **kw, b_fix=self.b_fix if self._aug else None)
+        if A is not None:
+            if self._aug:
+                self.b_fix = self.b_fix + rep["dx"][IDX_FIX]
+            if self._cxs is not None:
+                self._cxs = A @ self._cxs
         extra = {k: rep[k] for k in ("gate", "info_eigs", "observed_dirs")}
         extra["lag_s"] = self.x.t - fix.t
         if "dx" in rep:
@@ -587,12 +450,14 @@ class ErrorStateEKF:
         var_s = noise.q_model**2 * E + noise.thrust_frac_sigma**2 * noise.thrust_corr_s * a[6]
         R = ((noise.sigma_a**2 + var_s / E) / T) * _I3
         M = self._cxs / E  # sec. 10: E[dx nu^T], nu = e_bar + n_bar
-        H = np.zeros((3, N_ERR))
+        H = np.zeros((3, self._nx))
         H[:, IDX_BA] = _I3
         x = self.x
         z = fm - fc - x.b_a
         S = self._P[IDX_BA, IDX_BA] + R + M[IDX_BA] + M[IDX_BA].T
         self.x, self._P, rep, _ = _kalman_update(x, self._P, z, H, R, self.update_kw["gate_prob"], M)
+        if self._aug and rep["accepted"]:
+            self.b_fix = self.b_fix + rep["dx"][IDX_FIX]
         self._reset_accel_block()
         out = {"t": x.t, "T": T, "accepted": rep["accepted"], "reason": rep["reason"], "nis": rep["nis"],
                "dof": 3, "gate": rep["gate"], "z": z, "sigma": np.sqrt(np.diag(S))}

@@ -29,8 +29,9 @@ def _pose(p, q, what: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def assemble_scan(profiles: list[LaserProfile], poses: list, t_ref: float, p_ref_O, q_ref_OB, T_BS, *,
-                  max_points: int | None = None, voxel_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """All profiles' points in the body frame at ``t_ref`` [s]: ``(pts_B (N, 3) [m], weights (N,))``.
+                  max_points: int | None = None, voxel_m: float | None = None, with_times: bool = False):
+    """All profiles' points in the body frame at ``t_ref`` [s]: ``(pts_B (N, 3) [m], weights (N,))``,
+    and with ``with_times`` also each point's profile time ``(N,)`` [s].
 
     ``poses[i] = (p_O, q_OB)`` is the predicted pose at ``profiles[i].t``; ``(p_ref_O, q_ref_OB)`` the
     predicted pose at ``t_ref``; ``T_BS`` the sensor mount. Eq. S1–S2 in one product per profile:
@@ -49,7 +50,7 @@ def assemble_scan(profiles: list[LaserProfile], poses: list, t_ref: float, p_ref
     p_ref, q_ref = _pose(p_ref_O, q_ref_OB, "reference pose")
     C_BO_ref = frames.quat_to_dcm(q_ref).T
     C_BS, p_BS = T[:3, :3], T[:3, 3]
-    chunks, wts = [], []
+    chunks, wts, times = [], [], []
     t_prev = -np.inf
     for k, (prof, (p_i, q_i)) in enumerate(zip(profiles, poses)):
         if prof.t < t_prev:
@@ -68,24 +69,25 @@ def assemble_scan(profiles: list[LaserProfile], poses: list, t_ref: float, p_ref
         good = q > 0
         chunks.append(pts_S[good] @ R.T + t)
         wts.append(q[good])
+        times.append(np.full(chunks[-1].shape[0], float(prof.t)))
     if not chunks:
-        return np.zeros((0, 3)), np.zeros(0)
-    pts, w = np.concatenate(chunks), np.concatenate(wts)
+        return (np.zeros((0, 3)), np.zeros(0)) + ((np.zeros(0),) if with_times else ())
+    pts, w, tp = np.concatenate(chunks), np.concatenate(wts), np.concatenate(times)
     if voxel_m is not None:
         if not (np.isfinite(voxel_m) and voxel_m > 0):
             raise ValueError(f"assemble_scan: voxel_m must be > 0, got {voxel_m!r}")
         keys = np.floor(pts / voxel_m).astype(np.int64)
         _, first = np.unique(keys, axis=0, return_index=True)
         first.sort()
-        pts, w = pts[first], w[first]
+        pts, w, tp = pts[first], w[first], tp[first]
     if max_points is not None:
         if max_points < 1:
             raise ValueError(f"assemble_scan: max_points must be >= 1, got {max_points!r}")
         n = pts.shape[0]
         if n > max_points:
             idx = (np.arange(max_points) * n) // max_points
-            pts, w = pts[idx], w[idx]
-    return pts, w
+            pts, w, tp = pts[idx], w[idx], tp[idx]
+    return (pts, w, tp) if with_times else (pts, w)
 
 
 def interpolate_pose(t: float, a: tuple, b: tuple) -> tuple[np.ndarray, np.ndarray]:

@@ -16,6 +16,7 @@ from evnav.config import ScenarioConfig
 from evnav.control.allocation import Allocator, PulseModulator
 from evnav.control.controller import Controller
 from evnav.control.guidance import InspectionPath, plan_pass, principal_axes
+from evnav.control.path import Leg, LegPath, plan_legs
 from evnav.control.thrusters import VehicleSpec, mini_aercam
 from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR
 from evnav.nav.eskf import ErrorStateEKF, ProcessNoise
@@ -113,8 +114,13 @@ def target_models(cfg: ScenarioConfig, rng: np.random.Generator) -> tuple[Target
     return model, surface, builtin
 
 
-def inspection_path(cfg: ScenarioConfig, model: TargetModel, builtin: bool) -> InspectionPath:
+def inspection_path(cfg: ScenarioConfig, model: TargetModel, builtin: bool) -> InspectionPath | LegPath:
     g = cfg.guidance
+    if g.legs is not None:  # blends around edges aim the laser line, which sits off the centre
+        legs = [Leg(c.start_T, c.end_T, c.up_T, standoff_m=g.standoff_m if c.standoff_m is None else c.standoff_m,
+                    speed_mps=g.speed_mps if c.speed_mps is None else c.speed_mps, smooth_m=c.smooth_m,
+                    reach_m=c.reach_m, extend_m=c.extend_m, blend_m=c.blend_m) for c in g.legs]
+        return plan_legs(model, legs, look_from_B=sensor_mount(laser_rig(cfg))[:3, 3])
     wanted = g.speed_mps * cfg.duration_s
     if builtin and g.start_T is None and g.heading_T is None:
         # Fly along the handrail row beside the top line, with the rail inside the laser swath
@@ -165,14 +171,13 @@ def build(cfg: ScenarioConfig) -> Setup:
         P0[idx, idx] = np.eye(3) * max(s, 1e-9) ** 2
     noise = ProcessNoise(sigma_g=spec.sigma_g, sigma_a=spec.sigma_a, sigma_bg=spec.sigma_bg, sigma_ba=spec.sigma_ba,
                          thrust_frac_sigma=n.thrust_error_pct * 1e-2)
-    # The floor stands for the as-built deviation, which successive fixes see alike for corr_len/speed
-    # seconds; treating them as independent would average it away. Inflating each fix's floor by the
-    # square root of the number of fixes per correlation length keeps the averaged error honest
-    # (Bar-Shalom et al. 2001, sec. 8.3: time-correlated measurement noise; docs/navigation.md).
-    n_corr = max(1.0, cfg.target.asbuilt_corr_len_m / (cfg.guidance.speed_mps * n.scan_window_s))
+    # The fix error the shape model's as-built deviation causes is alike for fixes taken close together:
+    # six Gauss-Markov states over the distance flown (docs/navigation.md, "Correlated fix errors").
     ekf = ErrorStateEKF(nominal, P0, dynamics.n, noise, prediction=n.prediction, cov_every=10, gate_prob=n.gate_prob,
-                        floor_pos_m=n.fix_floor_pos_mm * 1e-3 * np.sqrt(n_corr),
-                        floor_att_rad=np.radians(n.fix_floor_att_deg) * np.sqrt(n_corr),
+                        floor_pos_m=n.fix_floor_pos_mm * 1e-3, floor_att_rad=np.radians(n.fix_floor_att_deg),
+                        fix_error_pos_m=n.fix_error_pos_mm * 1e-3, fix_error_att_rad=np.radians(n.fix_error_att_deg),
+                        fix_error_length_m=n.fix_error_length_m, info_scale=n.fix_info_scale,
+                        prior_frac=n.fix_prior_frac,
                         max_prior_sigma_m=n.max_prior_sigma_mm * 1e-3)
     rig = laser_rig(cfg)
     T_BS = sensor_mount(rig)
@@ -180,7 +185,8 @@ def build(cfg: ScenarioConfig) -> Setup:
     thrust_model = ThrustModel(lay.dirs_B, lay.thrust_N, vehicle.mass_kg, lay.isp_s)
     navigator = Navigator(ekf, model, T_OT, T_BS, thrust_model, scan_window_s=n.scan_window_s, max_scan_points=n.max_scan_points,
                           match_kwargs={"sigma_m": n.sigma_point_mm * 1e-3, "view_origin_B": T_BS[:3, 3],
-                                        "min_eig": n.match_min_eig, "min_cos_incidence": n.min_cos_incidence})
+                                        "min_eig": n.match_min_eig, "min_cos_incidence": n.min_cos_incidence},
+                          assembly_errors=n.fix_assembly_errors, match_latency_s=n.match_latency_s)
 
     controller = Controller(vehicle, T_OT, dynamics.n)
     period = 1.0 / cfg.control.rate_hz

@@ -117,7 +117,9 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False) -> O
             if j == s.control_every - 1:  # propellant leaves with the period's pulses
                 truth.mass_kg = mass0 - propellant
             imu = s.imu.sample(truth.t, dt, ideal.omega_IB_B_mean, ideal.f_B_mean)
-            nav.on_imu(imu)
+            report = nav.on_imu(imu)  # a fix whose matching finished during this sample
+            if report is not None:
+                _record_fix(rec, report)
 
             # ---- laser profiles taken inside this step (simulated together at the end of the period)
             while k_laser * laser_dt <= truth.t + 1e-12:
@@ -139,13 +141,7 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False) -> O
                         rec.add_points("laser_pts_T", frames.apply(T_TS, prof.pts_S[::POINTS_STRIDE]))
                     report = nav.on_profile(prof)
                     if report is not None:
-                        ex = report.extra
-                        info, dx = ex.get("info"), ex.get("dx")
-                        rec.add("fix", report.t, accepted=report.accepted, nis=report.nis, dof=report.dof,
-                                n_points=report.n_points, observed=report.observed,
-                                rms_m=float(ex.get("rms_m", math.nan)), reason=report.reason,
-                                info=_NO_INFO if info is None else np.asarray(info, dtype=float),
-                                dx=_NO_DX if dx is None else np.asarray(dx, dtype=float)[:N_ERR])
+                        _record_fix(rec, report)
                 pending = []
 
             if (k + 1) % record_every == 0:
@@ -180,6 +176,15 @@ def _profiles(s: Setup, pending) -> list:
         return [image_profile(s.rig, s.asbuilt, T_TS, s.rng_laser, t) for t, T_TS in pending]
     return simulate_profiles(s.rig, [T for _, T in pending], s.asbuilt, s.stripe_noise_px, s.rng_laser,
                              [t for t, _ in pending])
+
+
+def _record_fix(rec: Recorder, report) -> None:
+    ex = report.extra
+    info, dx = ex.get("info"), ex.get("dx")
+    rec.add("fix", report.t, accepted=report.accepted, nis=report.nis, dof=report.dof, n_points=report.n_points,
+            observed=report.observed, rms_m=float(ex.get("rms_m", math.nan)), reason=report.reason,
+            info=_NO_INFO if info is None else np.asarray(info, dtype=float),
+            dx=_NO_DX if dx is None else np.asarray(dx, dtype=float)[:N_ERR])
 
 
 def _record(rec: Recorder, s: Setup, truth, nav, T_TO) -> None:

@@ -1,0 +1,226 @@
+"""Error-state transition of the strapdown prediction: ``Phi`` and ``Qd`` (paper eq. 10).
+
+:func:`error_transition` gives ``Phi``, the exact Jacobian of one :func:`strapdown.predict` step
+(``prediction="imu"``: eq. 5 driven by the accelerometers) or of :func:`strapdown.predict_commanded`
+(``"model"``: driven by the commanded thrust), checked block by block against finite differences in
+tests/test_eskf.py, and ``Qd`` from the noise densities of :class:`ProcessNoise`. Derivation:
+docs/conventions.md, sec. 6, 7 and 10. Error state as in :mod:`evnav.nav.eskf`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy.linalg import expm
+
+from evnav.messages import IDX_BA, IDX_BG, IDX_TH, N_ERR, ImuSample
+from evnav.nav import strapdown as sd
+
+_I3 = np.eye(3)
+
+@dataclass(frozen=True)
+class ProcessNoise:
+    """IMU noise densities (eq. 1-4), unmodelled accelerations and the thrust-error model.
+
+    ``sigma_g`` [rad/s/sqrt(Hz)] angle random walk, ``sigma_a`` [m/s^2/sqrt(Hz)] velocity random walk,
+    ``sigma_bg`` [rad/s^2/sqrt(Hz)] and ``sigma_ba`` [m/s^3/sqrt(Hz)] bias random walks, ``q_acc``
+    [m/s^2/sqrt(Hz)] white acceleration in O that the accelerometers do not sense (gravity-model and
+    linearisation error of eq. 5), in both predictions.
+
+    Model prediction only (docs/conventions.md, sec. 10): ``q_model`` [m/s^2/sqrt(Hz)] white
+    non-gravitational acceleration the model does not know but the accelerometers sense (differential
+    drag, solar pressure, plume impingement); ``thrust_frac_sigma`` [-] 1σ relative error of a commanded
+    impulse (magnitude and direction, isotropic); ``thrust_corr_s`` [s] how long one thrust error lasts
+    (a control period). The thrust error is white acceleration of PSD
+    ``(thrust_frac_sigma |f_cmd|)^2 thrust_corr_s``: over a sample the velocity variance grows by
+    ``(thrust_frac_sigma |f_cmd|)^2 thrust_corr_s dt``, and a pulse lasting ``thrust_corr_s`` gets
+    exactly ``(thrust_frac_sigma |dv_cmd|)^2`` (shorter pulses get more: conservative).
+    """
+
+    sigma_g: float
+    sigma_a: float
+    sigma_bg: float
+    sigma_ba: float
+    q_acc: float = 0.0
+    q_model: float = 1e-6
+    thrust_frac_sigma: float = 0.03
+    thrust_corr_s: float = 0.1
+
+    def __post_init__(self):
+        for k in ("sigma_g", "sigma_a", "sigma_bg", "sigma_ba", "q_acc", "q_model", "thrust_frac_sigma",
+                  "thrust_corr_s"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"process noise {k}={v!r} must be finite and non-negative")
+
+    def sensed_psd(self, f_sq: float) -> float:
+        """PSD [m^2/s^4/Hz] of the model prediction's acceleration error that the accelerometers sense,
+        for a mean squared commanded specific force ``f_sq`` [m^2/s^4]:
+        ``q_model^2 + thrust_frac_sigma^2 thrust_corr_s f_sq``."""
+        return self.q_model**2 + self.thrust_frac_sigma**2 * self.thrust_corr_s * f_sq
+
+
+@lru_cache(maxsize=64)
+def _transition_constants(n: float, dt: float, noise: ProcessNoise):
+    """Per-``dt`` parts of ``Phi`` and ``Qd`` (docs/conventions.md, sec. 7). Read-only arrays.
+
+    ``Qd`` of the translation comes from Van Loan (1978) on ``[dp; dv; db_a(O axes)]`` driven by the
+    accelerometer white noise plus ``q_acc`` and the accelerometer bias walk; both are isotropic, so
+    only the cross block ``E[dx_h db_a^T]`` depends on the attitude (right factor ``C_OB``).
+    """
+    Phi_h, Gam = sd.hill_discrete(n, dt)
+    Phi0 = np.eye(N_ERR)
+    Phi0[0:6, 0:6] = Phi_h
+    qa = noise.sigma_a**2 + noise.q_acc**2
+    F9 = np.zeros((9, 9))
+    F9[0:6, 0:6] = sd.hill_matrix(n)
+    F9[3:6, 6:9] = -_I3
+    Qc9 = np.diag([0.0, 0.0, 0.0, qa, qa, qa] + [noise.sigma_ba**2] * 3)
+    M = np.zeros((18, 18))
+    M[0:9, 0:9] = -F9 * dt
+    M[0:9, 9:18] = Qc9 * dt
+    M[9:18, 9:18] = F9.T * dt
+    E = expm(M)  # Van Loan: Qd = Phi @ E12, Phi = E22^T
+    Qd9 = E[9:18, 9:18].T @ E[0:9, 9:18]
+    Qd9 = 0.5 * (Qd9 + Qd9.T)
+    Q0 = np.zeros((N_ERR, N_ERR))
+    Q0[0:6, 0:6] = Qd9[0:6, 0:6]
+    Q0[IDX_BA, IDX_BA] = noise.sigma_ba**2 * dt * _I3
+    sg2, sbg2 = noise.sigma_g**2, noise.sigma_bg**2
+    # attitude and gyro bias: d(dtheta)/dt = -db_g - n_g, d(db_g)/dt = n_bg (rotation by the body
+    # rate over one step neglected in these terms: relative error |omega| dt)
+    Q0[IDX_TH, IDX_TH] = (sg2 * dt + sbg2 * dt**3 / 3.0) * _I3
+    Q0[IDX_TH, IDX_BG] = Q0[IDX_BG, IDX_TH] = -0.5 * sbg2 * dt**2 * _I3
+    Q0[IDX_BG, IDX_BG] = sbg2 * dt * _I3
+    X = Qd9[0:6, 6:9].copy()
+    for a in (Phi0, Gam, Q0, X):
+        a.setflags(write=False)
+    return Phi0, Gam, Q0, X
+
+
+def _rot_jr_floats(ax: float, ay: float, az: float) -> list[float]:
+    """Row-major entries of ``exp_so3(a)^T`` then ``Jr(a)`` (18 floats) (Solà 2017, eq. 77 and 183).
+
+    With ``K = skew(a)``, ``K^2 = a a^T - |a|^2 I``: ``R = I + c1 K + c2 K^2``, ``Jr = I - c2 K + c3 K^2``.
+    """
+    t2 = ax * ax + ay * ay + az * az
+    if t2 < 1e-8:  # series, error below |a|^4 / 120
+        c1, c2, c3 = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
+    else:
+        t = math.sqrt(t2)
+        sn, cs = math.sin(t), math.cos(t)
+        c1, c2, c3 = sn / t, (1.0 - cs) / t2, (t - sn) / (t2 * t)
+    xx, yy, zz, xy, xz, yz = ax * ax - t2, ay * ay - t2, az * az - t2, ax * ay, ax * az, ay * az
+    # R^T = I - c1 K + c2 K^2
+    return [1.0 + c2 * xx, c1 * az + c2 * xy, -c1 * ay + c2 * xz,
+            -c1 * az + c2 * xy, 1.0 + c2 * yy, c1 * ax + c2 * yz,
+            c1 * ay + c2 * xz, -c1 * ax + c2 * yz, 1.0 + c2 * zz,
+            1.0 + c3 * xx, c2 * az + c3 * xy, -c2 * ay + c3 * xz,
+            -c2 * az + c3 * xy, 1.0 + c3 * yy, c2 * ax + c3 * yz,
+            c2 * ay + c3 * xz, -c2 * ax + c3 * yz, 1.0 + c3 * zz]
+
+
+@lru_cache(maxsize=64)
+def _model_constants(n: float, dt: float, noise: ProcessNoise):
+    """Per-``dt`` parts of ``Phi`` and ``Qd`` of the model prediction (docs/conventions.md, sec. 10).
+
+    ``Phi0``, ``Gamma`` as in :func:`_transition_constants`; ``Qr`` the attitude, bias blocks of ``Qd``
+    (``db_a`` no longer drives the translation); ``Qu`` the translation block of ``Qd`` for a white
+    acceleration of unit PSD in O (Van Loan on eq. 5), scaled by the PSD of the step. Read-only.
+    """
+    Phi0, Gam, Q0, _ = _transition_constants(n, dt, noise)
+    Qr = Q0.copy()
+    Qr[0:6, 0:6] = 0.0
+    F6 = sd.hill_matrix(n)
+    M = np.zeros((12, 12))
+    M[0:6, 0:6] = -F6 * dt
+    M[3:6, 9:12] = _I3 * dt
+    M[6:12, 6:12] = F6.T * dt
+    E = expm(M)
+    Qu = E[6:12, 6:12].T @ E[0:6, 6:12]
+    Qu = 0.5 * (Qu + Qu.T)
+    for a in (Qr, Qu):
+        a.setflags(write=False)
+    return Phi0, Gam, Qr, Qu
+
+
+def _transition(nominal: sd.NominalState, n: float, dt: float, tx: float, ty: float, tz: float,
+                fx: float, fy: float, fz: float, noise: ProcessNoise, q2: float | None = None):
+    """``(Phi, Qd, Gamma, C_m)`` of one step from floats: body increment ``(tx, ty, tz)`` [rad], the
+    body specific force ``(fx, fy, fz)`` [m/s^2] that drives eq. 5 (``f_m - b_a`` or ``f_cmd``).
+    ``q2`` None: accelerometer prediction (sec. 7); else the model prediction (sec. 10) with white
+    acceleration of PSD ``q2`` [m^2/s^4/Hz] in O."""
+    qm, _ = sd.attitude_step(nominal.q_OB.tolist(), n, dt, tx, ty, tz)
+    CF = np.array(list(sd.dcm_floats(qm)) + [0.0, -fz, fy, fz, 0.0, -fx, -fy, fx, 0.0]).reshape(2, 3, 3)
+    Cm = CF[0]
+    M = -(Cm @ CF[1])  # -C_m skew(f)
+    RJ = np.array(_rot_jr_floats(tx, ty, tz) + _rot_jr_floats(0.5 * tx, 0.5 * ty, 0.5 * tz)).reshape(4, 3, 3)
+    B = np.empty((3, 9))
+    B[:, 0:3] = M @ RJ[2]
+    B[:, 6:9] = (-0.5 * dt) * (M @ RJ[3])
+    if q2 is None:
+        Phi0, Gam, Q0, X = _transition_constants(n, dt, noise)
+        B[:, 3:6] = -Cm
+    else:
+        Phi0, Gam, Q0, Qu = _model_constants(n, dt, noise)
+        B[:, 3:6] = 0.0  # sec. 10: the accelerometer bias does not drive the model prediction
+    Phi = Phi0.copy()
+    Phi[0:6, 6:15] = Gam @ B
+    Phi[IDX_TH, IDX_TH] = RJ[0]
+    Phi[IDX_TH, IDX_BG] = -dt * RJ[1]
+    Qd = Q0.copy()
+    if q2 is None:
+        Xc = X @ Cm
+        Qd[0:6, IDX_BA] = Xc
+        Qd[IDX_BA, 0:6] = Xc.T
+    else:
+        Qd[0:6, 0:6] = q2 * Qu
+    return Phi, Qd, Gam, Cm
+
+
+def error_transition(nominal: sd.NominalState, imu: ImuSample, n: float, noise: ProcessNoise, *,
+                     prediction: str = "imu", f_cmd_B=None, f_cmd_sq: float | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """``(Phi, Qd)`` (15x15 each) of the error state over the step ``nominal.t -> imu.t``.
+
+    ``Phi`` is the Jacobian of :func:`strapdown.predict` (``prediction="imu"``) or of
+    :func:`strapdown.predict_commanded` (``"model"``) with respect to the error state at the start
+    (docs/conventions.md, sec. 7 and 10)::
+
+        Phi_hh = expm(A dt)                          Phi_h,th = Gamma M R(dth/2)^T
+        Phi_h,ba = -Gamma C_m  ("imu"), 0 ("model")  Phi_h,bg = -Gamma M (dt/2) Jr(dth/2)
+        Phi_th,th = R(dth)^T                         Phi_th,bg = -dt Jr(dth)
+
+    with ``dth = (omega_m - b_g) dt``, ``C_m = C_OB`` at mid-interval, ``M = -C_m skew(f)``,
+    ``f = f_m - b_a`` ("imu") or ``f_cmd_B`` [m/s^2] ("model", zero if None), ``Gamma`` the held-input
+    integral of eq. 5. ``Qd`` from the noise densities in ``noise``; in "model" the thrust error uses
+    ``f_cmd_sq`` [m^2/s^4], the mean of ``|f_cmd|^2`` over the step (default ``|f_cmd_B|^2``).
+    """
+    dt = sd.step_dt(nominal.t, imu)
+    wx, wy, wz, fx, fy, fz = sd.imu_floats(imu)
+    gx, gy, gz = nominal.b_g.tolist()
+    tx, ty, tz = (wx - gx) * dt, (wy - gy) * dt, (wz - gz) * dt
+    if prediction == "imu":
+        ax, ay, az = nominal.b_a.tolist()
+        return _transition(nominal, n, dt, tx, ty, tz, fx - ax, fy - ay, fz - az, noise)[:2]
+    _check_prediction(prediction)
+    cx, cy, cz = (0.0, 0.0, 0.0) if f_cmd_B is None else sd.force_floats(f_cmd_B)
+    f_sq = cx * cx + cy * cy + cz * cz if f_cmd_sq is None else float(f_cmd_sq)
+    if not (math.isfinite(f_sq) and f_sq >= 0.0):
+        raise ValueError(f"mean squared commanded specific force f_cmd_sq={f_cmd_sq!r} must be finite and >= 0")
+    q2 = noise.q_acc**2 + noise.sensed_psd(f_sq)
+    return _transition(nominal, n, dt, tx, ty, tz, cx, cy, cz, noise, q2)[:2]
+
+
+def _check_prediction(prediction) -> None:
+    if prediction not in ("imu", "model"):
+        raise ValueError(f"prediction={prediction!r} must be 'imu' or 'model'")
+
+
+def predict_cov(P: np.ndarray, Phi: np.ndarray, Qd: np.ndarray) -> np.ndarray:
+    """``P+ = Phi P Phi^T + Qd`` (eq. 10), symmetrised."""
+    P = Phi @ P @ Phi.T + Qd
+    return 0.5 * (P + P.T)
