@@ -71,3 +71,18 @@ def test_summary_counts_failed_matches_as_rejected_and_empty_windows_as_no_data(
     }
     s = summarize(log, duration_s=2.0, seed=1, wall_time_s=1.0, propellant_kg=0.0, delta_v_mps=0.0)
     assert (s["nav"]["fixes_accepted"], s["nav"]["fixes_rejected"], s["nav"]["fixes_without_data"]) == (1, 2, 1)
+
+
+@pytest.mark.slow
+def test_bad_start_is_reacquired():
+    """15 cm and 5 deg of initial error: outside the tracking matcher's basin, so the first scans are
+    acquired from guesses spanning the prior; within a minute the navigator tracks at millimetres."""
+    from evnav.sim.run import resolve_scenario
+
+    r = run(resolve_scenario("bad-start", {"duration_s": 60, "seed": 1}), write=False)
+    s, e = r.summary, r.log["err"]
+    c = s["control"]
+    assert 0.4 <= c["standoff_min_m"] and c["standoff_max_m"] <= 0.9
+    assert np.linalg.norm(e["pos_err_O"][0]) > 0.14  # the start really is 15 cm off
+    assert s["nav"]["pos_err_final_m"] < 0.01
+    assert r.log["nav"]["status"][-1] == "tracking"
