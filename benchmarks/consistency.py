@@ -14,7 +14,9 @@ For N seeds of the scenario (benchmarks/campaign.py runs them), after the summar
 - gyro [deg/h] and accelerometer [ug] bias errors at the end over the filter's 1 sigma: per axis the
   mean square over the runs against ``chi2(N) / N``;
 - the posterior CRB (src/evnav/sim/crb.py) along each run next to the achieved error, per axis and
-  of the norm; along the pass every second (RMS over the runs) under ``crb.over_time``.
+  of the norm, twice: from the fixes' point noise only (``crb_*``) and with the shape-model error as
+  the filter models it (Gauss-Markov fix-error states, ``crb_shape_*``); along the pass every second
+  (RMS over the runs) under ``crb.over_time``.
 Writes everything, with the per-seed summaries, to ``--json`` (default ``consistency-<scenario>.json``).
 """
 
@@ -106,23 +108,29 @@ def pooled_rms(values) -> float:
 
 def extract(log, summary) -> dict:
     """What the pooling needs of one run's log (runs in the worker process): the NEES, pose errors and
-    the bound's sigma at the record times, and the bound against the achieved error."""
+    the sigma of both bounds (point noise only; with the shape-model error) at the record times, and
+    the bounds against the achieved error."""
     err = log["err"]
-    b = bound_from_log(log)
-    sig = sigma_at(b, err["t"])
+    b, bs = bound_from_log(log), bound_from_log(log, shape_model=True)
+    sig, sig_s = sigma_at(b, err["t"]), sigma_at(bs, err["t"])
     return {"t": err["t"], "nees": err["nees"], "pos_err_O": err["pos_err_O"], "att_err_B": err["att_err_B"],
-            "crb_pos_O": sig[:, IDX_P], "crb_att_B": sig[:, IDX_TH], "crb": compare(b, log)}
+            "crb_pos_O": sig[:, IDX_P], "crb_att_B": sig[:, IDX_TH], "crb_shape_pos_O": sig_s[:, IDX_P],
+            "crb_shape_att_B": sig_s[:, IDX_TH], "crb": compare(b, log, shape=bs)}
 
 
 def over_time(extras: list[dict], every_s: float = 1.0) -> dict:
-    """Per axis, every ``every_s`` [s]: the bound's sigma and the achieved error, each the RMS over the
-    runs (position [m] in O, attitude [deg] in B), for plotting the bound along the pass."""
+    """Per axis, every ``every_s`` [s]: the bounds' sigma (the shape-model one where the runs carry it)
+    and the achieved error, each the RMS over the runs (position [m] in O, attitude [deg] in B), for
+    plotting the bounds along the pass."""
     n = min(len(x["t"]) for x in extras)
     t = np.asarray(extras[0]["t"][:n], float)
     step = max(1, int(round(every_s / float(np.median(np.diff(t)))))) if n > 1 else 1
     sel = slice(step - 1, n, step)
     out = {"t": t[sel].tolist()}
-    for key, scale in (("crb_pos_O", 1.0), ("pos_err_O", 1.0), ("crb_att_B", DEG), ("att_err_B", DEG)):
+    for key, scale in (("crb_pos_O", 1.0), ("crb_shape_pos_O", 1.0), ("pos_err_O", 1.0), ("crb_att_B", DEG),
+                       ("crb_shape_att_B", DEG), ("att_err_B", DEG)):
+        if key not in extras[0]:
+            continue
         a = np.array([np.asarray(x[key][:n], float)[sel] for x in extras]) * scale
         out[key] = np.sqrt(np.mean(a**2, axis=0)).tolist()
     return out
@@ -154,13 +162,18 @@ def analyse(results: list[tuple[dict, dict]], prob: float = 0.95) -> dict:
         "crb": {"per_run": crbs, "settle_s": settle, "over_time": over_time(extras)},
     }
     c = out["crb"]
-    for key in ("crb_pos_rss_m", "err_pos_rss_m", "crb_att_rss_deg", "err_att_rss_deg"):
+    for key in ("crb_pos_rss_m", "crb_shape_pos_rss_m", "err_pos_rss_m", "crb_att_rss_deg", "crb_shape_att_rss_deg",
+                "err_att_rss_deg"):
         c[key] = pooled_rms([r[key] for r in crbs])
-    for key in ("crb_pos_rms_m", "err_pos_rms_m", "filter_pos_sigma_rms_m", "crb_att_rms_deg", "err_att_rms_deg",
-                "filter_att_sigma_rms_deg"):
+    for key in ("crb_pos_rms_m", "crb_shape_pos_rms_m", "err_pos_rms_m", "filter_pos_sigma_rms_m", "crb_att_rms_deg",
+                "crb_shape_att_rms_deg", "err_att_rms_deg", "filter_att_sigma_rms_deg", "crb_shape_fix_pos_sigma_rms_m",
+                "crb_shape_fix_att_sigma_rms_deg"):
         c[key] = np.sqrt(np.mean(np.square([r[key] for r in crbs]), axis=0)).tolist()
-    c["pos_rss_ratio"] = c["err_pos_rss_m"] / c["crb_pos_rss_m"]
-    c["att_rss_ratio"] = c["err_att_rss_deg"] / c["crb_att_rss_deg"]
+    for name, unit in (("pos", "m"), ("att", "deg")):
+        for pre, suf in (("crb", ""), ("crb_shape", "_shape")):
+            c[f"{name}_rss_ratio{suf}"] = c[f"err_{name}_rss_{unit}"] / c[f"{pre}_{name}_rss_{unit}"]
+            c[f"{name}_rms_ratio{suf}"] = (np.array(c[f"err_{name}_rms_{unit}"])
+                                           / np.array(c[f"{pre}_{name}_rms_{unit}"])).tolist()
     return out
 
 
@@ -171,7 +184,7 @@ def _fmt(v, spec=".3g") -> str:
 def _runs_table(summaries, crbs) -> Table:
     table = Table(title="per seed")
     cols = ["seed", "pos RMS mm", "att RMS deg", "NEES mean", "NIS/dof", "b_g err/σ x y z", "b_a err/σ x y z",
-            "CRB pos mm", "CRB att deg", "pos/CRB", "att/CRB", "RTF"]
+            "CRB pos mm pt|shape", "CRB att deg pt|shape", "pos/CRB pt|shape", "att/CRB pt|shape", "RTF"]
     for c in cols:
         table.add_column(c, justify="right")
     for s, c in zip(summaries, crbs):
@@ -179,8 +192,11 @@ def _runs_table(summaries, crbs) -> Table:
         nis = v["nis_sum"] / v["nis_dof_sum"] if v["nis_dof_sum"] else float("nan")
         table.add_row(str(s["seed"]), _fmt(v["pos_err_rms_m"] * 1e3), _fmt(v["att_err_rms_deg"]),
                       _fmt(v["nees_mean"]), _fmt(nis), " ".join(f"{r:+.2f}" for r in v["b_g_err_over_sigma_final"]),
-                      " ".join(f"{r:+.2f}" for r in v["b_a_err_over_sigma_final"]), _fmt(c["crb_pos_rss_m"] * 1e3),
-                      _fmt(c["crb_att_rss_deg"]), _fmt(c["pos_rss_ratio"]), _fmt(c["att_rss_ratio"]),
+                      " ".join(f"{r:+.2f}" for r in v["b_a_err_over_sigma_final"]),
+                      f"{_fmt(c['crb_pos_rss_m'] * 1e3)} | {_fmt(c['crb_shape_pos_rss_m'] * 1e3)}",
+                      f"{_fmt(c['crb_att_rss_deg'])} | {_fmt(c['crb_shape_att_rss_deg'])}",
+                      f"{_fmt(c['pos_rss_ratio'])} | {_fmt(c['pos_rss_ratio_shape'])}",
+                      f"{_fmt(c['att_rss_ratio'])} | {_fmt(c['att_rss_ratio_shape'])}",
                       _fmt(s["realtime_factor"], ".1f"))
     return table
 
@@ -206,14 +222,19 @@ def _checks_table(a: dict, prob: float) -> Table:
     n_used = sum(r["n_fixes"] for r in cr["per_run"])
     table.add_row("fixes with information in the bound", str(n_used),
                   "none: no fix.info in the log" if n_used == 0 else "", "")
-    table.add_row("CRB pos RSS mm / achieved", f"{cr['crb_pos_rss_m'] * 1e3:.3g} / {cr['err_pos_rss_m'] * 1e3:.3g}",
-                  f"ratio {cr['pos_rss_ratio']:.3g}", "")
-    table.add_row("CRB pos x y z mm", " ".join(f"{v * 1e3:.3g}" for v in cr["crb_pos_rms_m"]),
-                  "achieved " + " ".join(f"{v * 1e3:.3g}" for v in cr["err_pos_rms_m"]), "")
-    table.add_row("CRB att RSS deg / achieved", f"{cr['crb_att_rss_deg']:.3g} / {cr['err_att_rss_deg']:.3g}",
-                  f"ratio {cr['att_rss_ratio']:.3g}", "")
-    table.add_row("CRB att x y z deg", " ".join(f"{v:.3g}" for v in cr["crb_att_rms_deg"]),
-                  "achieved " + " ".join(f"{v:.3g}" for v in cr["err_att_rms_deg"]), "")
+    for pre, suf, label in (("crb", "", "point noise only"), ("crb_shape", "_shape", "with shape-model error")):
+        table.add_row(f"CRB pos RSS mm / achieved ({label})",
+                      f"{cr[f'{pre}_pos_rss_m'] * 1e3:.3g} / {cr['err_pos_rss_m'] * 1e3:.3g}",
+                      f"ratio {cr[f'pos_rss_ratio{suf}']:.3g}", "")
+        table.add_row(f"CRB pos x y z mm ({label})", " ".join(f"{v * 1e3:.3g}" for v in cr[f"{pre}_pos_rms_m"]),
+                      "achieved " + " ".join(f"{v * 1e3:.3g}" for v in cr["err_pos_rms_m"]), "")
+        table.add_row(f"CRB att RSS deg / achieved ({label})",
+                      f"{cr[f'{pre}_att_rss_deg']:.3g} / {cr['err_att_rss_deg']:.3g}",
+                      f"ratio {cr[f'att_rss_ratio{suf}']:.3g}", "")
+        table.add_row(f"CRB att x y z deg ({label})", " ".join(f"{v:.3g}" for v in cr[f"{pre}_att_rms_deg"]),
+                      "achieved " + " ".join(f"{v:.3g}" for v in cr["err_att_rms_deg"]), "")
+    table.add_row("fix error σ in the bound, pos x y z mm", " ".join(
+        f"{v * 1e3:.3g}" for v in cr["crb_shape_fix_pos_sigma_rms_m"]), "prior: nav.fix_error_pos_mm", "")
     return table
 
 

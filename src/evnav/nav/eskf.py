@@ -285,6 +285,11 @@ class ErrorStateEKF:
         return self._P[:N_ERR, :N_ERR] if self._aug else self._P
 
     @property
+    def fix_error(self) -> tuple[float, float, float]:
+        """The fix-error model ``(sigma_pos [m], sigma_att [rad], length [m])`` (zeros: no such states)."""
+        return float(np.sqrt(self._fix_var[0])), float(np.sqrt(self._fix_var[3])), self._fix_length
+
+    @property
     def P_fix(self) -> np.ndarray:
         """Covariance of the fix-error estimate ``b_fix`` (6x6; zeros without the fix-error states)."""
         self._flush()

@@ -21,9 +21,18 @@ update of the filter, written as an augmentation).
 
 The bound is what no estimator of this model can beat given the fixes' point noise; the achieved
 error also contains what the information ignores (as-built deviation, scan assembly), which is why
-the filter adds its floor. Left out: the fix's coupling to the prediction that assembled its scan
-(a property of the estimator, not of the measurements), and with ``prediction="imu"`` the true
-specific force in ``Phi`` is taken as the commanded one (the thrust errors are a few per cent).
+the filter adds its floor. With ``fix_error`` the bound also carries the shape-model error as the
+filter models it (:class:`evnav.nav.eskf.ErrorStateEKF`, ``IDX_FIX``): six first-order Gauss-Markov
+states ``b = [b_p (O); b_theta (B)]`` of 1σ ``sigma_p``, ``sigma_theta`` decorrelating over the
+distance flown, here the TRUE distance of each period (Bar-Shalom, Li & Kirubarajan 2001, sec. 8.3)::
+
+    rho = exp(-|p_O(t[k+1]) - p_O(t[k])| / length),   b <- rho b,   P_bb <- rho^2 P_bb + (1 - rho^2) sigma^2
+
+and a fix measures the pose plus ``b`` (``H = [H_p, H_theta, I_6]``). No estimator relative to the
+shape model can remove the part of ``b`` the motion does not average out. Left out: the fix's
+coupling to the prediction that assembled its scan (a property of the estimator, not of the
+measurements), and with ``prediction="imu"`` the true specific force in ``Phi`` is taken as the
+commanded one (the thrust errors are a few per cent).
 """
 
 from __future__ import annotations
@@ -35,24 +44,27 @@ import numpy as np
 
 from evnav import frames
 from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR, ImuSample
-from evnav.nav.eskf import ProcessNoise, error_transition, predict_cov
+from evnav.nav.eskf import IDX_FIX, ProcessNoise, error_transition
 from evnav.nav.strapdown import NominalState, attitude_step, hill_discrete, round_dt
 from evnav.sensors.imu import G0
 from evnav.sim.log import read_log
 
-_NA = N_ERR + 3  # error state and the integrated sensed acceleration error s_B of the period
-_S = slice(N_ERR, _NA)
+_NA = N_ERR + 9  # error state, fix error b (IDX_FIX) and the integrated sensed acceleration error s_B
+_S = slice(N_ERR + 6, _NA)
 _I3 = np.eye(3)
 
 
 @dataclass(frozen=True)
 class Bound:
     """The bound at the control-period boundaries ``t`` [s] (K+1,): ``P_diag`` (K+1, 15) the variances
-    of the error state (layout ``IDX_*``) after the updates at each boundary; ``n_fixes`` the fixes used."""
+    of the error state (layout ``IDX_*``) after the updates at each boundary; ``n_fixes`` the fixes used;
+    ``P_fix_diag`` (K+1, 6) the variances of the fix error ``[b_p; b_theta]`` [m^2, rad^2] (zero
+    without ``fix_error``)."""
 
     t: np.ndarray
     P_diag: np.ndarray
     n_fixes: int
+    P_fix_diag: np.ndarray
 
     @property
     def sigma_pos_O(self) -> np.ndarray:
@@ -118,20 +130,39 @@ def _joseph(P: np.ndarray, Hx: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 
 def _info_rows(info: np.ndarray) -> np.ndarray:
-    """``L^T H`` (k, 18) with ``L L^T = info`` (6x6 in ``[dp_O, dtheta_B]``): ``k`` unit-noise
-    measurements carrying the information of the positive eigen-directions."""
+    """``L^T H`` (k, 24) with ``L L^T = info`` (6x6 in ``[dp_O, dtheta_B]``): ``k`` unit-noise
+    measurements carrying the information of the positive eigen-directions, of the pose plus the fix
+    error (``H = [H_p, H_theta, I_6]``)."""
     lam, V = np.linalg.eigh(0.5 * (info + info.T))
     keep = lam > 1e-12 * max(float(lam[-1]), 0.0)
     Lt = (V[:, keep] * np.sqrt(lam[keep])).T
     Hx = np.zeros((Lt.shape[0], _NA))
     Hx[:, IDX_P] = Lt[:, 0:3]
     Hx[:, IDX_TH] = Lt[:, 3:6]
+    Hx[:, IDX_FIX] = Lt
     return Hx
+
+
+def _check_fix_error(fix_error, p_O, K: int) -> tuple[np.ndarray, float, np.ndarray]:
+    """``(var_b (6,) [m^2, rad^2], length [m], p_O (K+1, 3) [m])`` of ``fix_error = (sigma_p [m],
+    sigma_theta [rad], length [m])``; no fix error (zero variances) for None."""
+    if fix_error is None:
+        return np.zeros(6), 1.0, np.zeros((K + 1, 3))
+    sp, sa, length = (float(v) for v in fix_error)
+    if not (math.isfinite(sp) and sp >= 0.0 and math.isfinite(sa) and sa >= 0.0):
+        raise ValueError(f"fix error sigmas {sp!r} m, {sa!r} rad must be finite and non-negative")
+    if not (math.isfinite(length) and length > 0.0):
+        raise ValueError(f"fix error length {length!r} m must be positive")
+    p_O = None if p_O is None else np.asarray(p_O, dtype=float)
+    if p_O is None or p_O.shape != (K + 1, 3) or not np.isfinite(p_O).all():
+        raise ValueError(f"fix error states need the true positions p_O as finite ({K + 1}, 3), got "
+                         f"{None if p_O is None else p_O.shape}")
+    return np.array([sp * sp] * 3 + [sa * sa] * 3), length, p_O
 
 
 def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq: np.ndarray,
                   fix_t: np.ndarray, fix_info: np.ndarray, P0: np.ndarray, noise: ProcessNoise, n: float,
-                  prediction: str = "model") -> Bound:
+                  prediction: str = "model", *, fix_error=None, p_O: np.ndarray | None = None) -> Bound:
     """The bound over the periods ``[t[k], t[k+1]]`` (``t`` (K+1,) [s]) of the true attitude ``q_OB``
     (K+1, 4) at the boundaries, with the mean commanded specific force ``f_cmd_B`` (K, 3) [m/s^2] and
     its mean square ``f_cmd_sq`` (K,) [m^2/s^4] over each period.
@@ -140,6 +171,10 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
     at the first boundary not before it (fixes are taken at the ends of control periods), before the
     accelerometer update of the period that ended there (the loop's order). ``P0`` (15x15) is the
     prior at ``t[0]``; ``noise``, ``n`` [rad/s] and ``prediction`` those of the filter.
+
+    ``fix_error = (sigma_p [m], sigma_theta [rad], length [m])`` adds the fix-error states (module
+    docstring; stationary prior ``P_bb = sigma^2``), decorrelating over the distance between the true
+    positions ``p_O`` (K+1, 3) [m] at the boundaries; None: the fixes' point noise only.
     """
     t = np.asarray(t, dtype=float)
     K = t.size - 1
@@ -159,12 +194,16 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
     for k, info in zip(at, fix_info[ok]):
         if 1 <= k <= K:
             fixes_at.setdefault(int(k), []).append(info)
+    var_b, length, p_O = _check_fix_error(fix_error, p_O, K)
     model = prediction == "model"
     P = np.zeros((_NA, _NA))
     P[:N_ERR, :N_ERR] = np.asarray(P0, dtype=float)
+    P[IDX_FIX, IDX_FIX] = np.diag(var_b)
     out = np.empty((K + 1, N_ERR))
-    out[0] = np.diag(P)[:N_ERR]
+    out_b = np.empty((K + 1, 6))
+    out[0], out_b[0] = np.diag(P)[:N_ERR], var_b
     zero = np.zeros(3)
+    F = np.eye(_NA)
     for k in range(K):
         T = round_dt(t[k + 1] - t[k])
         dth = body_increment(q_OB[k], q_OB[k + 1], n, T)
@@ -172,15 +211,20 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
         imu = ImuSample(t[k] + T, T, dth / T, f_cmd_B[k])
         Phi, Qd = error_transition(nom, imu, n, noise, prediction=prediction, f_cmd_B=f_cmd_B[k],
                                    f_cmd_sq=f_cmd_sq[k])
-        P[:N_ERR, :N_ERR] = predict_cov(P[:N_ERR, :N_ERR], Phi, Qd)
+        rho = math.exp(-math.dist(p_O[k + 1], p_O[k]) / length)  # Gauss-Markov over the true distance
+        F[:N_ERR, :N_ERR] = Phi
+        F[IDX_FIX, IDX_FIX] = rho * np.eye(6)
+        Q = np.zeros((_NA, _NA))
+        Q[:N_ERR, :N_ERR] = Qd
+        Q[IDX_FIX, IDX_FIX] = np.diag((1.0 - rho * rho) * var_b)
         if model:  # sec. 10: E[dx s^T] <- Phi E[dx s^T] + q_s^2 [Gamma C_m; 0], Var(s) += q_s^2 T
             qs2 = noise.sensed_psd(float(f_cmd_sq[k]))
             qm, _ = attitude_step(tuple(q_OB[k]), n, T, *dth)
-            X = Phi @ P[:N_ERR, _S]
-            X[0:6] += qs2 * (hill_discrete(n, T)[1] @ frames.quat_to_dcm(np.array(qm)))
-            P[:N_ERR, _S] = X
-            P[_S, :N_ERR] = X.T
-            P[_S, _S] += qs2 * T * _I3
+            Q[0:6, _S] = qs2 * (hill_discrete(n, T)[1] @ frames.quat_to_dcm(np.array(qm)))
+            Q[_S, 0:6] = Q[0:6, _S].T
+            Q[_S, _S] = qs2 * T * _I3
+        P = F @ P @ F.T + Q  # eq. 10 on [dx, b, s]
+        P = 0.5 * (P + P.T)
         for info in fixes_at.get(k + 1, ()):
             Hx = _info_rows(info)
             if Hx.shape[0]:
@@ -192,29 +236,51 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
             P = _joseph(P, Hx, (noise.sigma_a**2 / T) * _I3)
             P[_S, :] = 0.0  # a new period: s starts at zero
             P[:, _S] = 0.0
-        out[k + 1] = np.diag(P)[:N_ERR]
-    return Bound(t, out, int(sum(len(v) for v in fixes_at.values())))
+        d = np.diag(P)
+        out[k + 1], out_b[k + 1] = d[:N_ERR], d[IDX_FIX]
+    return Bound(t, out, int(sum(len(v) for v in fixes_at.values())), out_b)
 
 
-def bound_from_log(log) -> Bound:
+def interpolate_position(t_rows: np.ndarray, p_rows: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``p_O`` (len(t), 3) [m] at times ``t`` [s] from rows at ``t_rows``: linear between neighbouring
+    rows, extrapolated from the first or last two outside them."""
+    t_rows, p_rows = np.asarray(t_rows, float), np.asarray(p_rows, float)
+    if t_rows.size < 2 or p_rows.shape != (t_rows.size, 3):
+        raise ValueError(f"position rows: {t_rows.size} times and {p_rows.shape} positions; need >= 2 and (N, 3)")
+    i = np.clip(np.searchsorted(t_rows, t) - 1, 0, t_rows.size - 2)
+    a = (np.asarray(t, float) - t_rows[i]) / (t_rows[i + 1] - t_rows[i])
+    return p_rows[i] + a[:, None] * (p_rows[i + 1] - p_rows[i])
+
+
+def bound_from_log(log, *, shape_model: bool = False, fix_error=None) -> Bound:
     """:func:`posterior_crb` of a run, from its log (:func:`evnav.sim.log.read_log` or
-    ``Recorder.to_log``): the true attitude and mass (channel ``truth``), the thruster on-times
-    (``thrusters``), the fixes' information (``fix.info``) and the filter's model (attributes written
-    by :func:`evnav.sim.loop.closed_loop`). ``ValueError`` naming what is missing."""
+    ``Recorder.to_log``): the true attitude, position and mass (channel ``truth``), the thruster
+    on-times (``thrusters``), the fixes' information (``fix.info``) and the filter's model (attributes
+    written by :func:`evnav.sim.loop.closed_loop`). ``shape_model``: with the fix-error states, of the
+    run's ``nav_fix_error`` ``[sigma_p [m], sigma_theta [rad], length [m]]`` or of ``fix_error`` (the
+    same three) when given. ``ValueError`` naming what is missing."""
     a, truth, thr = log["attrs"], log["truth"], log["thrusters"]
+    if fix_error is not None and not shape_model:
+        raise ValueError(f"fix_error={fix_error!r} given without shape_model=True")
+    if shape_model and fix_error is None:
+        if "nav_fix_error" not in a:
+            raise ValueError("log attribute nav_fix_error is missing (a run from before it was recorded): "
+                             "pass fix_error=(sigma_p_m, sigma_theta_rad, length_m)")
+        fix_error = tuple(np.asarray(a["nav_fix_error"], dtype=float).tolist())
     period = float(a["control_period_s"])
     t = np.append(thr["t"], thr["t"][-1] + period)
     q = interpolate_attitude(truth["t"], truth["q_OB"], t)
     mass = np.interp(thr["t"], truth["t"], truth["mass_kg"])
     f, f_sq = commanded_force(thr["on_time_s"], np.array(a["thruster_dirs_B"]), float(a["thrust_N"]), mass, period)
     fix = log["fix"] if "fix" in log else {"t": np.zeros(0), "info": np.zeros((0, 6, 6))}
+    p_O = interpolate_position(truth["t"], truth["p_O"], t) if shape_model else None
     return posterior_crb(t, q, f, f_sq, fix["t"], fix["info"], np.array(a["nav_P0"]), ProcessNoise(**a["nav_noise"]),
-                         float(a["nav_mean_motion_rad_s"]), a["nav_prediction"])
+                         float(a["nav_mean_motion_rad_s"]), a["nav_prediction"], fix_error=fix_error, p_O=p_O)
 
 
-def bound_from_file(path) -> Bound:
-    """:func:`bound_from_log` of a run's ``timeseries.h5``."""
-    return bound_from_log(read_log(path))
+def bound_from_file(path, **kwargs) -> Bound:
+    """:func:`bound_from_log` (same keywords) of a run's ``timeseries.h5``."""
+    return bound_from_log(read_log(path), **kwargs)
 
 
 def sigma_at(bound: Bound, t: np.ndarray) -> np.ndarray:
@@ -227,31 +293,50 @@ def _rms(x: np.ndarray, axis=0):
     return np.sqrt(np.mean(np.square(x), axis=axis))
 
 
-def compare(bound: Bound, log, settle_s: float = 30.0) -> dict:
+# (name, error key, filter sigma key of the err channel, unit, scale from SI)
+_POSE = (("pos", "pos_err_O", "sigma_pos_O", "m", 1.0), ("att", "att_err_B", "sigma_att_B", "deg", 180.0 / math.pi))
+
+
+def _against(b: Bound, ach: dict, settle: float, pre: str, suf: str) -> dict:
+    """The entries of :func:`compare` for one bound: keys ``{pre}_*``, ratios ``*_ratio{suf}`` to the
+    achieved errors ``ach`` (the ``err_*`` entries)."""
+    kb = b.t >= settle
+    out = {}
+    for name, _, _, unit, scale in _POSE:
+        sig = (b.sigma_pos_O if name == "pos" else b.sigma_att_B)[kb]
+        crb = _rms(sig) * scale
+        rss = float(np.sqrt(np.mean(np.sum(sig**2, axis=1)))) * scale
+        out[f"{pre}_{name}_rms_{unit}"] = crb.tolist()
+        out[f"{pre}_{name}_rss_{unit}"] = rss
+        out[f"{name}_rss_ratio{suf}"] = ach[f"err_{name}_rss_{unit}"] / rss
+        out[f"{name}_rms_ratio{suf}"] = (np.asarray(ach[f"err_{name}_rms_{unit}"]) / crb).tolist()
+    out[f"{pre}_b_a_sigma_final_ug"] = (np.sqrt(b.P_diag[-1, IDX_BA]) / (1e-6 * G0)).tolist()
+    out[f"{pre}_b_g_sigma_final_deg_h"] = np.degrees(np.sqrt(b.P_diag[-1, IDX_BG]) * 3600.0).tolist()
+    out[f"{pre}_vel_rss_mps"] = float(np.sqrt(np.mean(np.sum(b.P_diag[kb][:, IDX_V], axis=1))))
+    return out
+
+
+def compare(bound: Bound, log, settle_s: float = 30.0, shape: Bound | None = None) -> dict:
     """The bound next to the achieved error and the filter's own sigma, after ``settle_s`` [s] (as the
     run summary: at most half the run). RMS over time per O axis for position [m] and per B axis for
     attitude [deg], and of the norm (``*_rss``: ``sqrt(mean trace)`` for the bound); the bound's bias
-    sigma at the end [ug, deg/h]; ``*_ratio`` = achieved / bound."""
+    sigma at the end [ug, deg/h]; ``*_ratio`` = achieved / bound. ``bound``, the fixes' point noise
+    only, gives the keys ``crb_*``; ``shape``, the bound with the shape-model error (``fix_error``),
+    the same as ``crb_shape_*`` with ratios ``*_ratio_shape``, and the RMS sigma of its fix error
+    ``crb_shape_fix_pos_sigma_rms_m`` (O), ``crb_shape_fix_att_sigma_rms_deg`` (B)."""
     err = log["err"]
     settle = min(settle_s, 0.5 * float(err["t"][-1]))
-    kb, ke = bound.t >= settle, err["t"] >= settle
+    ke = err["t"] >= settle
     out = {"n_fixes": bound.n_fixes, "settle_s": settle}
-    for name, b_sig, e_key, s_key, scale in (
-            ("pos", bound.sigma_pos_O[kb], "pos_err_O", "sigma_pos_O", 1.0),
-            ("att", bound.sigma_att_B[kb], "att_err_B", "sigma_att_B", 180.0 / math.pi)):
-        unit = "m" if name == "pos" else "deg"
-        crb = _rms(b_sig) * scale
-        ach = _rms(err[e_key][ke]) * scale
-        out[f"crb_{name}_rms_{unit}"] = crb.tolist()
-        out[f"err_{name}_rms_{unit}"] = ach.tolist()
+    for name, e_key, s_key, unit, scale in _POSE:
+        e = err[e_key][ke]
+        out[f"err_{name}_rms_{unit}"] = (_rms(e) * scale).tolist()
+        out[f"err_{name}_rss_{unit}"] = float(np.sqrt(np.mean(np.sum(e**2, axis=1)))) * scale
         out[f"filter_{name}_sigma_rms_{unit}"] = (_rms(err[s_key][ke]) * scale).tolist()
-        rss_b = float(np.sqrt(np.mean(np.sum(b_sig**2, axis=1)))) * scale
-        rss_e = float(np.sqrt(np.mean(np.sum(err[e_key][ke] ** 2, axis=1)))) * scale
-        out[f"crb_{name}_rss_{unit}"] = rss_b
-        out[f"err_{name}_rss_{unit}"] = rss_e
-        out[f"{name}_rss_ratio"] = rss_e / rss_b
-        out[f"{name}_rms_ratio"] = (ach / crb).tolist()
-    out["crb_b_a_sigma_final_ug"] = (np.sqrt(bound.P_diag[-1, IDX_BA]) / (1e-6 * G0)).tolist()
-    out["crb_b_g_sigma_final_deg_h"] = np.degrees(np.sqrt(bound.P_diag[-1, IDX_BG]) * 3600.0).tolist()
-    out["crb_vel_rss_mps"] = float(np.sqrt(np.mean(np.sum(bound.P_diag[kb][:, IDX_V], axis=1))))
+    out.update(_against(bound, out, settle, "crb", ""))
+    if shape is not None:
+        out.update(_against(shape, out, settle, "crb_shape", "_shape"))
+        v = _rms(np.sqrt(shape.P_fix_diag[shape.t >= settle]))
+        out["crb_shape_fix_pos_sigma_rms_m"] = v[0:3].tolist()
+        out["crb_shape_fix_att_sigma_rms_deg"] = np.degrees(v[3:6]).tolist()
     return out

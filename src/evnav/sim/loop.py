@@ -158,13 +158,15 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False) -> O
 
 def _record_model(rec: Recorder, s: Setup) -> None:
     """What an offline bound needs of the filter's model and the thrusters (sim/crb.py): the filter's
-    prediction, mean motion [rad/s], noise densities and initial covariance; the thrusters' nominal
-    directions in B and thrust [N]; the control period [s]."""
+    prediction, mean motion [rad/s], noise densities, initial covariance and fix error (1σ position
+    [m], attitude [rad], decorrelation length [m]); the thrusters' nominal directions in B and thrust
+    [N]; the control period [s]."""
     ekf, layout = s.navigator.ekf, s.vehicle.layout
     rec.set_attr("nav_prediction", ekf.prediction)
     rec.set_attr("nav_mean_motion_rad_s", float(ekf.n))
     rec.set_attr("nav_noise", asdict(ekf.noise))
     rec.set_attr("nav_P0", np.asarray(ekf.P).tolist())
+    rec.set_attr("nav_fix_error", list(ekf.fix_error))
     rec.set_attr("thruster_dirs_B", np.asarray(layout.dirs_B).tolist())
     rec.set_attr("thrust_N", float(layout.thrust_N))
     rec.set_attr("control_period_s", s.control_every * s.dt)
