@@ -5,8 +5,9 @@ Error state (15, layout ``messages.IDX_*``): ``dx = [dp_O, dv_O, dtheta_B, db_a,
 The derivation of every block is in docs/conventions.md, sec. 6-10. Vocabulary as in filterpy:
 ``x`` (nominal), ``P``, ``F``/``Phi``, ``Q``, ``H``, ``R``, ``K``, ``y``, ``S``.
 
-- :func:`pose_update` fuses a :class:`messages.PoseFix` through its information matrix, keeping the
-  prior in directions the fix does not constrain (projected update), with a chi-square gate;
+- :func:`pose_update` (:mod:`evnav.nav.updates`) fuses a :class:`messages.PoseFix` through its
+  information matrix, keeping the prior in directions the fix does not constrain (projected update),
+  with a chi-square gate;
 - :class:`ErrorStateEKF` holds ``x`` and ``P``, propagates ``P`` with :mod:`evnav.nav.transition`
   over blocks of samples, and may carry six more states: the fix error that the shape model's
   as-built deviation causes, a first-order Gauss-Markov process over the distance flown
@@ -18,193 +19,20 @@ The derivation of every block is in docs/conventions.md, sec. 6-10. Vocabulary a
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
-from scipy.stats import chi2
 
-from evnav.frames import exp_quat, log_quat, quat_conj, quat_mul, skew
-from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR, FixReport, NavState, PoseFix
+from evnav.messages import IDX_BA, N_ERR, FixReport, NavState, PoseFix
 from evnav.nav import strapdown as sd
 from evnav.nav.transition import (  # noqa: F401  (error_transition, ProcessNoise: part of this module's API)
     ProcessNoise, _check_prediction, _transition, error_transition, predict_cov,
 )
+from evnav.nav.updates import (  # noqa: F401  (the update functions: part of this module's API)
+    IDX_FIX, _kalman_update, _pose_update, chi2_gate, error_state, inject, nees, pose_residual, pose_update,
+    pose_update_full,
+)
 
 _I3 = np.eye(3)
-IDX_FIX = slice(N_ERR, N_ERR + 6)  # fix-error states [position O; attitude B] of the augmented filter
-
-
-@lru_cache(maxsize=128)
-def chi2_gate(prob: float, dof: int) -> float:
-    """Chi-square quantile: the NIS gate for ``dof`` degrees of freedom at probability ``prob``."""
-    return float(chi2.ppf(prob, dof))
-
-
-def inject(nominal: sd.NominalState, dx: np.ndarray) -> sd.NominalState:
-    """Nominal ⊕ error: additive for p, v, biases; ``q <- q ⊗ exp(dtheta)`` (Solà 2017, eq. 283)."""
-    q = quat_mul(nominal.q_OB, exp_quat(dx[IDX_TH]))
-    q = q / np.linalg.norm(q)
-    return sd.NominalState(nominal.t, nominal.p_O + dx[IDX_P], nominal.v_O + dx[IDX_V],
-                           q if q[0] >= 0.0 else -q, nominal.b_a + dx[IDX_BA], nominal.b_g + dx[IDX_BG])
-
-
-def error_state(nominal: sd.NominalState, truth: sd.NominalState) -> np.ndarray:
-    """``truth ⊖ nominal`` (15,): the error state that :func:`inject` would add to reach the truth."""
-    return np.concatenate([truth.p_O - nominal.p_O, truth.v_O - nominal.v_O,
-                           log_quat(quat_mul(quat_conj(nominal.q_OB), truth.q_OB)),
-                           truth.b_a - nominal.b_a, truth.b_g - nominal.b_g])
-
-
-def pose_residual(nominal: sd.NominalState, p_fix: np.ndarray, q_fix: np.ndarray) -> np.ndarray:
-    """``z = [p_fix - p^, log(q^* ⊗ q_fix)]`` (6,); ``z ≈ H dx`` with ``H`` selecting ``[dp, dtheta]``."""
-    return np.concatenate([p_fix - nominal.p_O, log_quat(quat_mul(quat_conj(nominal.q_OB), q_fix))])
-
-
-def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
-    """Gated EKF update (eq. 11-13) with Joseph covariance and the ESKF reset. ``y = z - H 0``.
-
-    ``P`` is 15x15 or, with the fix-error states, 21x21 (``dx`` as long; :func:`inject` takes its first
-    15). ``M = E[dx v^T]`` (nxk): correlation of the prior error with the measurement noise ``v``
-    (docs/conventions.md, sec. 10; Simon 2006, sec. 7.1), None for none. Returns
-    ``(nominal, P, report, A)`` with ``A = G (I - K H)`` the map of the prior error onto the new one
-    (None when gated).
-    """
-    k = y.shape[0]
-    C = P @ H.T if M is None else P @ H.T + M  # cov(dx, z)
-    S = H @ C + R if M is None else H @ C + (H @ M).T + R  # H P H^T + H M + M^T H^T + R
-    S = 0.5 * (S + S.T)
-    np.linalg.cholesky(S)  # LinAlgError unless S is positive definite
-    W = np.linalg.solve(S, np.column_stack([y, C.T]))  # [S^-1 y, S^-1 C^T]
-    nis = float(y @ W[:, 0])
-    gate = chi2_gate(gate_prob, k)
-    rep = {"nis": nis, "dof": k, "gate": gate}
-    if not nis <= gate:
-        return nominal, P, {**rep, "accepted": False, "reason": f"gated: NIS {nis:.3g} > {gate:.3g} ({k} dof)"}, None
-    K = W[:, 1:].T  # eq. 11: K = C S^-1 (= P H^T S^-1 without correlation)
-    dx = K @ y  # eq. 12
-    # eq. 13 in Joseph form, (I - KH) P (I - KH)^T + K R K^T [- (I - KH) M K^T - K M^T (I - KH)^T]:
-    # stays symmetric positive definite for any gain and under rounding; the short form (I - KH) P does
-    # not when a fix is far more precise than the prior (mm fixes on cm priors).
-    IKH = np.eye(P.shape[0]) - K @ H
-    P = IKH @ P @ IKH.T + K @ R @ K.T
-    if M is not None:
-        X = IKH @ M @ K.T
-        P = P - X - X.T
-    # reset (Solà 2017, eq. 287): G = blockdiag(I, I, I - skew(dtheta)/2, I, I)
-    G = np.eye(P.shape[0])
-    G[IDX_TH, IDX_TH] -= 0.5 * skew(dx[IDX_TH])
-    P = G @ P @ G.T
-    P = 0.5 * (P + P.T)
-    return inject(nominal, dx), P, {**rep, "accepted": True, "reason": "accepted", "dx": dx}, G @ IKH
-
-
-def _pose_H(U_t: np.ndarray, n: int = N_ERR, sens: np.ndarray | None = None) -> np.ndarray:
-    """``U^T H`` for ``H`` selecting ``[dp_O, dtheta_B]`` out of the ``n`` error states, plus the
-    fix's assembly sensitivity ``sens`` (6x6 on ``[dv_O, dtheta_B]``, :class:`messages.PoseFix`) and,
-    when ``n`` is 21, the fix error ``IDX_FIX`` (the fix measures the pose plus its error)."""
-    H = np.zeros((U_t.shape[0], n))
-    H[:, IDX_P] = U_t[:, 0:3]
-    H[:, IDX_TH] = U_t[:, 3:6]
-    if sens is not None:
-        US = U_t @ sens
-        H[:, IDX_V] = US[:, 0:3]
-        H[:, IDX_TH] += US[:, 3:6]
-    if n > N_ERR:
-        H[:, IDX_FIX] = U_t
-    return H
-
-
-def _check_pose(p_fix, q_fix):
-    p_fix = np.asarray(p_fix, dtype=float)
-    q_fix = np.asarray(q_fix, dtype=float)
-    if p_fix.shape != (3,) or not np.all(np.isfinite(p_fix)):
-        raise ValueError(f"pose fix p_O={p_fix!r} must be a finite (3,) array")
-    if q_fix.shape != (4,) or not np.all(np.isfinite(q_fix)) or np.linalg.norm(q_fix) < 1e-6:
-        raise ValueError(f"pose fix q_OB={q_fix!r} must be a finite non-zero (4,) array")
-    return p_fix, q_fix / np.linalg.norm(q_fix)
-
-
-def pose_update_full(nominal: sd.NominalState, P: np.ndarray, p_fix, q_fix, R: np.ndarray,
-                     gate_prob: float = 0.9999):
-    """Plain pose update with a full 6x6 ``R`` [m^2, rad^2] for ``[dp_O, dtheta_B]`` of the fix.
-
-    Returns ``(nominal_new, P_new, report)``; ``report`` has ``nis``, ``dof``, ``gate``, ``accepted``,
-    ``reason`` and, when accepted, the applied correction ``dx``.
-    """
-    p_fix, q_fix = _check_pose(p_fix, q_fix)
-    R = np.asarray(R, dtype=float)
-    if R.shape != (6, 6) or not np.all(np.isfinite(R)):
-        raise ValueError(f"pose fix R has shape {R.shape} or is not finite; expected a finite 6x6 matrix")
-    return _kalman_update(nominal, P, pose_residual(nominal, p_fix, q_fix), _pose_H(np.eye(6)), R, gate_prob)[:3]
-
-
-def pose_update(nominal: sd.NominalState, P: np.ndarray, fix: PoseFix, gate_prob: float = 0.9999,
-                floor_pos_m: float = 1e-3, floor_att_rad: float = 1e-3, info_eig_min: float = 100.0,
-                char_length_m: float = 0.5, max_prior_sigma_m: float = np.inf):
-    """Projected pose update with the fix's 6x6 information matrix (docs/conventions.md, sec. 8).
-
-    The information of ``[dp_O, dtheta_B]`` is scaled to ``[dp, L dtheta]`` (``L = char_length_m``
-    [m]) and eigendecomposed; eigen-directions with at least ``info_eig_min`` [1/m^2] are measured,
-    the others keep their prior exactly. For the kept ``U_k`` (columns ``D v_i``,
-    ``D = diag(1, 1, 1, L, L, L)``): ``z_k = U_k^T z``, ``H_k = U_k^T H``,
-    ``R_k = diag(1/lambda) + U_k^T R_floor U_k`` with ``R_floor = diag(floor_pos_m^2 I, floor_att_rad^2 I)``
-    for the errors the point-to-plane information ignores (as-built surface deviation, scan assembly).
-    Chi-square gate on the NIS with ``k`` dof at ``gate_prob``. A direction along which the prior is
-    wider than ``max_prior_sigma_m`` [m] is not fused: a scan that repeats along it (a seam or rail
-    every 0.7 m) could match the wrong copy, and the gate is then too wide to tell (sec. 8).
-
-    Returns ``(nominal_new, P_new, report)``; ``report`` has ``nis``, ``dof``, ``gate``, ``accepted``,
-    ``reason``, ``info_eigs`` (6, ascending, scaled [1/m^2]), ``observed_dirs`` (k, 6) (unit rows in
-    ``[dp, L dtheta]``) and, when accepted, ``dx``.
-    """
-    return _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_eig_min, char_length_m,
-                        max_prior_sigma_m)[:3]
-
-
-def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_eig_min, char_length_m,
-                 max_prior_sigma_m=np.inf, b_fix=None, info_scale=1.0, prior_frac=0.0):
-    """:func:`pose_update` that also returns the error map ``A`` of :func:`_kalman_update`. With a
-    21x21 ``P`` the fix measures the pose plus the fix error whose estimate is ``b_fix`` (6,)."""
-    p_fix, q_fix = _check_pose(fix.p_O, fix.q_OB)
-    info = np.asarray(fix.info, dtype=float)
-    if info.shape != (6, 6) or not np.all(np.isfinite(info)):
-        raise ValueError(f"pose fix info has shape {info.shape} or is not finite; expected a finite 6x6 matrix")
-    if not (char_length_m > 0.0 and info_eig_min > 0.0):
-        raise ValueError(f"char_length_m={char_length_m!r} and info_eig_min={info_eig_min!r} must be positive")
-    d = np.array([1.0, 1.0, 1.0, char_length_m, char_length_m, char_length_m])
-    info_s = info / np.outer(d, d)
-    lam, V = np.linalg.eigh(0.5 * (info_s + info_s.T))
-    keep = lam >= info_eig_min
-    k = int(keep.sum())
-    base = {"info_eigs": lam, "observed_dirs": V[:, keep].T}
-    if not fix.converged:
-        return nominal, P, {**base, "nis": float("nan"), "dof": k, "gate": float("nan"),
-                            "accepted": False, "reason": "match did not converge"}, None
-    if k == 0:
-        return nominal, P, {**base, "nis": float("nan"), "dof": 0, "gate": float("nan"),
-                            "accepted": False, "reason": "no direction observed"}, None
-    U_t = V[:, keep].T * d  # rows u_i^T = v_i^T D
-    n = P.shape[0]
-    H_k = _pose_H(U_t, n, fix.sens)
-    narrow = np.sqrt(np.einsum("ij,jk,ik->i", H_k, P, H_k)) <= max_prior_sigma_m
-    if not narrow.any():
-        return nominal, P, {**base, "nis": float("nan"), "dof": 0, "gate": float("nan"), "accepted": False,
-                            "reason": "ambiguous: prior wider than max_prior_sigma_m in every observed direction"}, None
-    U_t, lam_k = U_t[narrow], lam[keep][narrow]
-    R_floor = np.array([floor_pos_m**2] * 3 + [floor_att_rad**2] * 3)
-    prior_var = np.einsum("ij,jk,ik->i", H_k, P, H_k)[narrow]
-    R_k = np.diag(1.0 / (info_scale * lam_k) + prior_frac**2 * prior_var) + (U_t * R_floor) @ U_t.T
-    z = pose_residual(nominal, p_fix, q_fix)
-    y = U_t @ (z if b_fix is None else z - b_fix)
-    nom, P, rep, A = _kalman_update(nominal, P, y, _pose_H(U_t, n, fix.sens), R_k, gate_prob)
-    return nom, P, {**base, **rep}, A
-
-
-def nees(err15: np.ndarray, P: np.ndarray) -> float:
-    """Normalised estimation error squared ``e^T P^-1 e`` (chi-square with ``len(e)`` dof if consistent)."""
-    err15 = np.asarray(err15, dtype=float)
-    return float(err15 @ cho_solve(cho_factor(P), err15))
 
 
 class ErrorStateEKF:
