@@ -106,6 +106,9 @@ class NavConfig(_Model):
         description="matched directions need this share of the points' information (rotation per 0.1 m)",
     )
     sigma_point_mm: float = Field(0.5, gt=0.0, le=50.0, description="point-to-plane residual sigma")
+    acquire_pin_sigma_mm: float = Field(
+        15.0, gt=0.0, le=100.0, description="sigma of a direction the acquisition search pins beyond the match"
+    )
     match_latency_s: float = Field(
         0.2, ge=0.0, le=5.0, description="a scan's fix is ready this long after its reference time (matcher thread)"
     )

@@ -178,7 +178,7 @@ def acquire(model, pts_B, T_TB0, cov_T, *, match_kwargs: dict | None = None, n_s
             step_m: float = 0.02, max_hypotheses: int = 600, n_refine: int = 4, tau_m: float = 0.003,
             min_share: float = 0.9, margin: float = 0.05, same_m: float = 0.01, score_points: int = 300,
             standoff_share: float = 0.1, fit_gate_m: float = 0.02, levels: int = 3,
-            res_m: float = 0.005) -> Acquisition:
+            res_m: float = 0.005, pin_sigma_m: float | None = None) -> Acquisition:
     """Match body points ``pts_B`` (N, 3) [m] to ``model`` (``closest`` and ``cast_rays``) from guesses
     spanning the prior pose ``T_TB0`` (4×4) with covariance ``cov_T`` (6×6 of ``[dp_T (m), dtheta_B
     (rad)]``); the steps are in the module docstring.
@@ -188,7 +188,8 @@ def acquire(model, pts_B, T_TB0, cov_T, *, match_kwargs: dict | None = None, n_s
     from within half of it the matcher converges), widened to keep each standoff guess within
     ``max_hypotheses``; ``tau_m`` [m] the fit tolerance; ``margin`` the score a rival must lose by;
     ``same_m`` [m] (z units) the difference in observed directions below which two solutions are one;
-    ``score_points`` the subsample scored per guess; ``standoff_share`` the share a standoff peak needs.
+    ``score_points`` the subsample scored per guess; ``standoff_share`` the share a standoff peak needs;
+    ``pin_sigma_m`` [m] the σ a direction pinned by the search gets (default ``res_m``).
     Raises ``ValueError`` for malformed input.
     """
     pts = np.asarray(pts_B, dtype=float)
@@ -277,7 +278,7 @@ def acquire(model, pts_B, T_TB0, cov_T, *, match_kwargs: dict | None = None, n_s
         e[:, j] = (-res_m, 0.0, res_m)
         sc3 = _scores(model, pts, best.result.T_TB, B, e, o_B, tau_m)[0]
         if min(sc3[0], sc3[2]) >= sc3[1] + margin:
-            info = info + np.outer(Gw[j], Gw[j]) / res_m**2
+            info = info + np.outer(Gw[j], Gw[j]) / (res_m if pin_sigma_m is None else pin_sigma_m) ** 2
     info = info * np.outer(_D, _D)
     U = _observed(info)
     distinct = [best]
