@@ -168,7 +168,8 @@ class Navigator:
         return "tracking"
 
     # ---------------------------------------------------------------- prediction and replay
-    def _predict(self, ekf, thrust_model, imu: ImuSample) -> None:
+    @staticmethod
+    def _predict(ekf, thrust_model, imu: ImuSample) -> None:
         if ekf.prediction == "model":
             ekf.predict(imu, thrust_model.mean_specific_force(imu.t - imu.dt, imu.t))
         else:
@@ -301,8 +302,7 @@ class Navigator:
         self._checkpoint()
         n_raw = int(sum(p.pts_S.shape[0] for p in profiles))
         if n_raw < self.min_scan_points:  # no surface in view: not a rejection of a fix
-            self._schedule(due, FixReport(t=t_ref, accepted=False, reason=NO_DATA, nis=float("nan"), dof=0,
-                                          n_points=n_raw, observed=0))
+            self._schedule(due, self._no_fix(t_ref, NO_DATA, n_raw))
             return
         poses = [self._pose_at(p.t) for p in profiles]  # the trajectory as re-propagated by the latest fixes
         pts_B, _, t_pts = assemble_scan(profiles, poses, t_ref, x.p_O, x.q_OB, self.T_BS,

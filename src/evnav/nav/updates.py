@@ -172,17 +172,17 @@ def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_ei
     U_t = V[:, keep].T * d  # rows u_i^T = v_i^T D
     n = P.shape[0]
     H_k = _pose_H(U_t, n, fix.sens)
-    narrow = np.sqrt(np.einsum("ij,jk,ik->i", H_k, P, H_k)) <= max_prior_sigma_m
+    prior_var = np.einsum("ij,jk,ik->i", H_k, P, H_k)
+    narrow = np.sqrt(prior_var) <= max_prior_sigma_m
     if not narrow.any():
         return nominal, P, {**base, "nis": float("nan"), "dof": 0, "gate": float("nan"), "accepted": False,
                             "reason": "ambiguous: prior wider than max_prior_sigma_m in every observed direction"}, None
-    U_t, lam_k = U_t[narrow], lam[keep][narrow]
+    U_t, H_k, lam_k, prior_var = U_t[narrow], H_k[narrow], lam[keep][narrow], prior_var[narrow]
     R_floor = np.array([floor_pos_m**2] * 3 + [floor_att_rad**2] * 3)
-    prior_var = np.einsum("ij,jk,ik->i", H_k, P, H_k)[narrow]
     R_k = np.diag(1.0 / (info_scale * lam_k) + prior_frac**2 * prior_var) + (U_t * R_floor) @ U_t.T
     z = pose_residual(nominal, p_fix, q_fix)
     y = U_t @ (z if b_fix is None else z - b_fix)
-    nom, P, rep, A = _kalman_update(nominal, P, y, _pose_H(U_t, n, fix.sens), R_k, gate_prob)
+    nom, P, rep, A = _kalman_update(nominal, P, y, H_k, R_k, gate_prob)
     return nom, P, {**base, **rep}, A
 
 
