@@ -5,7 +5,7 @@ The scan puts each profile into the body frame at ``t_ref`` with the predicted r
 ``d_i = C_BO (p(t_i) - p(t_ref)) ≈ v_B tau_i``, ``tau_i = t_i - t_ref`` (negative). With the error
 state ``dv_O``, ``dtheta_B`` at ``t_ref`` (truth ⊖ estimate) the true displacement is
 ``C_BO exp(-dtheta) (v^ + dv) tau``, so every point of that profile lies at the assembled one plus
-(docs/navigation.md, "Scan assembly errors")::
+(docs/navigation.md, sec. 3)::
 
     Delta_i = tau_i (C_BO dv_O + v_B × dtheta_B) = tau_i [C_BO | skew(v_B)] [dv_O; dtheta_B]     (A1)
 
@@ -24,18 +24,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from evnav.nav.matching import MatchResult, point_to_plane
+from evnav.nav.matching import MatchResult, huber_weights, point_to_plane
 
 
 def assembly_sensitivity(model, pts_B: np.ndarray, tau_s: np.ndarray, result: MatchResult, v_B: np.ndarray,
-                         C_BO: np.ndarray, T_OT: np.ndarray, *, sigma_m: float, huber_m: float = 0.005,
-                         weights: np.ndarray | None = None) -> np.ndarray:
+                         C_BO: np.ndarray, T_OT: np.ndarray, *, sigma_m: float, huber_m: float = 0.005
+                         ) -> np.ndarray:
     """``S`` (6x6, eq. A2): the fix error ``[dp_O, dtheta_B]`` per ``[dv_O (m/s), dtheta_B (rad)]``.
 
     ``pts_B`` (N, 3) [m] the assembled scan, ``tau_s`` (N,) [s] each point's time minus ``t_ref``,
     ``result`` the converged match of that scan (its ``info``, ``T_TB`` and ``gate_m``), ``v_B`` (3,)
     [m/s] the predicted velocity in B and ``C_BO`` the predicted attitude at ``t_ref``, ``T_OT`` the
-    station's pose in O. ``sigma_m``, ``huber_m`` and ``weights`` as given to the match: the inliers
+    station's pose in O. ``sigma_m`` and ``huber_m`` as given to the match: the inliers
     and Huber weights are taken again at the solution (one more closest-point query). Zero rows on the
     directions the match did not solve.
     """
@@ -51,10 +51,7 @@ def assembly_sensitivity(model, pts_B: np.ndarray, tau_s: np.ndarray, result: Ma
     q_T = pts @ C_TB.T + p_TB
     cp_T, n_T, dist = model.closest(q_T)
     r, J = point_to_plane(pts, C_TB, p_TB, np.asarray(cp_T, float), np.asarray(n_T, float))
-    a = np.abs(r)
-    w = (np.asarray(dist) <= result.gate_m) * np.where(a <= huber_m, 1.0, huber_m / np.maximum(a, huber_m))
-    if weights is not None:
-        w = w * np.asarray(weights, dtype=float)
+    w = (np.asarray(dist) <= result.gate_m) * huber_weights(r, huber_m)
     n_B = np.asarray(n_T, float) @ C_TB
     # n_B^T Delta_i = tau_i [ (C_OB n_B)^T , (n_B × v_B)^T ... ] with n^T (v × dth) = (n × v)^T dth
     N_D = np.empty((pts.shape[0], 6))

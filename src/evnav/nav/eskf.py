@@ -11,7 +11,7 @@ The derivation of every block is in docs/conventions.md, sec. 6-10. Vocabulary a
 - :class:`ErrorStateEKF` holds ``x`` and ``P``, propagates ``P`` with :mod:`evnav.nav.transition`
   over blocks of samples, and may carry six more states: the fix error that the shape model's
   as-built deviation causes, a first-order Gauss-Markov process over the distance flown
-  (docs/navigation.md, "Correlated fix errors"); with ``prediction="model"`` eq. 5 is driven by
+  (docs/navigation.md, sec. 3); with ``prediction="model"`` eq. 5 is driven by
   the commanded thrust and the accelerometers are a measurement (:meth:`ErrorStateEKF.update_accel`,
   correlated-noise update; docs/conventions.md, sec. 10).
 """

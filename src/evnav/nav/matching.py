@@ -76,6 +76,12 @@ def _residual_jacobian(pts_B, q_T, C_TB, cp_T, n_T):
     return r, J
 
 
+def huber_weights(r: np.ndarray, huber_m: float) -> np.ndarray:
+    """Huber IRLS weights of residuals ``r`` [m]: 1 within ``huber_m`` [m], ``huber_m / |r|`` beyond."""
+    a = np.abs(r)
+    return np.where(a <= huber_m, 1.0, huber_m / np.maximum(a, huber_m))
+
+
 def _check_inputs(pts_B, T_TB0, weights):
     pts = np.asarray(pts_B, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3:
@@ -160,8 +166,7 @@ def match_scan(model, pts_B, T_TB0, *, max_iter: int = 15, huber_m: float = 0.00
         if n_in < min_points:
             return _failed(frames.transform(C, p), n_pts, it,
                            f"too few inliers: {n_in} < min_points {min_points} within gate {gate:.4f} m")
-        a = np.abs(r)
-        w = w_prior * inl * np.where(a <= huber_m, 1.0, huber_m / np.maximum(a, huber_m))  # Huber IRLS
+        w = w_prior * inl * huber_weights(r, huber_m)
         J *= scale  # normalised coordinates y = [dp, L·dtheta]
         Jw = J * w[:, None]
         H = Jw.T @ J

@@ -172,7 +172,7 @@ def build(cfg: ScenarioConfig) -> Setup:
     noise = ProcessNoise(sigma_g=spec.sigma_g, sigma_a=spec.sigma_a, sigma_bg=spec.sigma_bg, sigma_ba=spec.sigma_ba,
                          thrust_frac_sigma=n.thrust_error_pct * 1e-2)
     # The fix error the shape model's as-built deviation causes is alike for fixes taken close together:
-    # six Gauss-Markov states over the distance flown (docs/navigation.md, "Correlated fix errors").
+    # six Gauss-Markov states over the distance flown (docs/navigation.md, sec. 3).
     ekf = ErrorStateEKF(nominal, P0, dynamics.n, noise, prediction=n.prediction, cov_every=10, gate_prob=n.gate_prob,
                         floor_pos_m=n.fix_floor_pos_mm * 1e-3, floor_att_rad=np.radians(n.fix_floor_att_deg),
                         fix_error_pos_m=n.fix_error_pos_mm * 1e-3, fix_error_att_rad=np.radians(n.fix_error_att_deg),
