@@ -28,10 +28,8 @@ from scipy.special import chdtri
 
 from evnav.frames import apply, transform_inv
 from evnav.messages import IDX_BA, IDX_BG
-from evnav.sensors.imu import G0  # standard gravity, for µg
+from evnav.sensors.imu import DEG_PER_H, UG
 
-UG = 1e-6 * G0  # one micro-g [m/s^2]
-DEG_PER_H = np.degrees(1.0) * 3600.0  # [deg/h] per [rad/s]
 MAX_LINE_POINTS = 4000  # samples per line after decimation
 MAX_SCATTER_POINTS = 4000  # points per 3-D scatter after sub-sampling
 DPI = 110

@@ -23,6 +23,8 @@ import numpy as np
 from evnav.messages import ImuSample
 
 G0 = 9.80665  # standard gravity [m/s^2], for mg / µg
+UG = 1e-6 * G0  # one micro-g [m/s^2]
+DEG_PER_H = 180.0 / math.pi * 3600.0  # [deg/h] per [rad/s]
 
 _DEG = math.pi / 180.0
 _SQRT_H = 60.0  # sqrt(3600 s)

@@ -46,7 +46,7 @@ from evnav import frames
 from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR, ImuSample
 from evnav.nav.eskf import IDX_FIX, ProcessNoise, error_transition
 from evnav.nav.strapdown import NominalState, attitude_step, hill_discrete, round_dt
-from evnav.sensors.imu import G0
+from evnav.sensors.imu import DEG_PER_H, UG
 from evnav.sim.log import read_log
 
 _NA = N_ERR + 9  # error state, fix error b (IDX_FIX) and the integrated sensed acceleration error s_B
@@ -98,14 +98,21 @@ def commanded_force(on_time_s: np.ndarray, dirs_B: np.ndarray, thrust_N: float, 
     return (on @ F) / (m[:, None] * period_s), f_sq
 
 
+def _segments(t_rows, rows: np.ndarray, t, width: int, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the row segment holding each of ``t`` (the first or last outside the rows) and the
+    fraction ``a`` along it; ``ValueError`` unless there are >= 2 rows of ``width`` values."""
+    t_rows = np.asarray(t_rows, float)
+    if t_rows.size < 2 or rows.shape != (t_rows.size, width):
+        raise ValueError(f"{what} rows: {t_rows.size} times and {rows.shape} values; need >= 2 and (N, {width})")
+    i = np.clip(np.searchsorted(t_rows, t) - 1, 0, t_rows.size - 2)
+    return i, (np.asarray(t, float) - t_rows[i]) / (t_rows[i + 1] - t_rows[i])
+
+
 def interpolate_attitude(t_rows: np.ndarray, q_rows: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``q_OB`` (len(t), 4) at times ``t`` [s] from rows at ``t_rows``: normalised linear interpolation
     between neighbouring rows, extrapolated from the first or last two outside them."""
-    t_rows, q_rows = np.asarray(t_rows, float), np.asarray(q_rows, float)
-    if t_rows.size < 2 or q_rows.shape != (t_rows.size, 4):
-        raise ValueError(f"attitude rows: {t_rows.size} times and {q_rows.shape} quaternions; need >= 2 and (N, 4)")
-    i = np.clip(np.searchsorted(t_rows, t) - 1, 0, t_rows.size - 2)
-    a = (np.asarray(t, float) - t_rows[i]) / (t_rows[i + 1] - t_rows[i])
+    q_rows = np.asarray(q_rows, float)
+    i, a = _segments(t_rows, q_rows, t, 4, "attitude")
     q0, q1 = q_rows[i], q_rows[i + 1]
     q1 = np.where(np.sum(q0 * q1, axis=1, keepdims=True) < 0.0, -q1, q1)
     q = q0 + a[:, None] * (q1 - q0)
@@ -244,11 +251,8 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
 def interpolate_position(t_rows: np.ndarray, p_rows: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``p_O`` (len(t), 3) [m] at times ``t`` [s] from rows at ``t_rows``: linear between neighbouring
     rows, extrapolated from the first or last two outside them."""
-    t_rows, p_rows = np.asarray(t_rows, float), np.asarray(p_rows, float)
-    if t_rows.size < 2 or p_rows.shape != (t_rows.size, 3):
-        raise ValueError(f"position rows: {t_rows.size} times and {p_rows.shape} positions; need >= 2 and (N, 3)")
-    i = np.clip(np.searchsorted(t_rows, t) - 1, 0, t_rows.size - 2)
-    a = (np.asarray(t, float) - t_rows[i]) / (t_rows[i + 1] - t_rows[i])
+    p_rows = np.asarray(p_rows, float)
+    i, a = _segments(t_rows, p_rows, t, 3, "position")
     return p_rows[i] + a[:, None] * (p_rows[i + 1] - p_rows[i])
 
 
@@ -310,8 +314,8 @@ def _against(b: Bound, ach: dict, settle: float, pre: str, suf: str) -> dict:
         out[f"{pre}_{name}_rss_{unit}"] = rss
         out[f"{name}_rss_ratio{suf}"] = ach[f"err_{name}_rss_{unit}"] / rss
         out[f"{name}_rms_ratio{suf}"] = (np.asarray(ach[f"err_{name}_rms_{unit}"]) / crb).tolist()
-    out[f"{pre}_b_a_sigma_final_ug"] = (np.sqrt(b.P_diag[-1, IDX_BA]) / (1e-6 * G0)).tolist()
-    out[f"{pre}_b_g_sigma_final_deg_h"] = np.degrees(np.sqrt(b.P_diag[-1, IDX_BG]) * 3600.0).tolist()
+    out[f"{pre}_b_a_sigma_final_ug"] = (np.sqrt(b.P_diag[-1, IDX_BA]) / UG).tolist()
+    out[f"{pre}_b_g_sigma_final_deg_h"] = (np.sqrt(b.P_diag[-1, IDX_BG]) * DEG_PER_H).tolist()
     out[f"{pre}_vel_rss_mps"] = float(np.sqrt(np.mean(np.sum(b.P_diag[kb][:, IDX_V], axis=1))))
     return out
 

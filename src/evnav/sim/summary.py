@@ -18,10 +18,7 @@ from scipy.stats import chi2
 
 from evnav.messages import N_ERR
 from evnav.nav.navigator import NO_DATA
-from evnav.sensors.imu import G0
-
-DEG_PER_H = 180.0 / np.pi * 3600.0  # [deg/h] per [rad/s]
-UG = 1e-6 * G0  # [m/s^2] per [ug]
+from evnav.sensors.imu import DEG_PER_H, UG
 
 
 def _rms(x: np.ndarray) -> float:
