@@ -11,6 +11,7 @@ from evnav.nav.assembly_error import assembly_sensitivity
 from evnav.nav.matching import match_scan
 from evnav.nav.scan import assemble_scan
 from evnav.target.model import TargetModel
+from test_matching import _box
 
 SIGMA = 0.0005
 
@@ -18,10 +19,8 @@ SIGMA = 0.0005
 @pytest.fixture(scope="module")
 def featured():
     """A plate (top at z=0) with bars across and along x and a ramp: every direction is constrained."""
-    parts = [trimesh.creation.box((3.0, 1.2, 0.3)), trimesh.creation.box((0.05, 0.7, 0.04)),
-             trimesh.creation.box((0.05, 0.7, 0.04)), trimesh.creation.box((3.0, 0.03, 0.03))]
-    for p, c in zip(parts, [(0, 0, -0.15), (-0.06, 0, 0.02), (-0.18, 0, 0.02), (0, 0.04, 0.015)]):
-        p.apply_translation(c)
+    parts = [_box((3.0, 1.2, 0.3), (0, 0, -0.15)), _box((0.05, 0.7, 0.04), (-0.06, 0, 0.02)),
+             _box((0.05, 0.7, 0.04), (-0.18, 0, 0.02)), _box((3.0, 0.03, 0.03), (0, 0.04, 0.015))]
     ramp = trimesh.creation.box((3.0, 0.1, 0.02))
     ramp.apply_transform(trimesh.transformations.rotation_matrix(0.3, [1, 0, 0]))
     ramp.apply_translation((0, -0.06, 0.0))
@@ -76,8 +75,7 @@ def test_predicted_fix_error_matches_real_assembly_and_match(featured, rot_T):
 
 
 def test_unsolved_directions_get_no_sensitivity():
-    plate = trimesh.creation.box((3.0, 3.0, 0.1))
-    plate.apply_translation((0, 0, -0.05))
+    plate = _box((3.0, 3.0, 0.1), (0, 0, -0.05))
     model = TargetModel(plate.vertices, plate.faces)
     T_OT = np.eye(4)
     C_OB = frames.exp_so3(np.array([np.pi, 0.0, 0.0]))

@@ -17,17 +17,12 @@ from evnav.nav.thrust_model import ThrustModel
 from evnav.sensors.laser import LaserRig, simulate_profiles
 from evnav.sim.build import sensor_mount
 from evnav.target.model import TargetModel
+from test_matching import _box
 
 N_ORBIT = 1.13e-3  # [rad/s]
 DT = 0.01
 V_O = np.array([0.03, 0.0, -0.02])  # along x and toward the plate: the standoff changes 4 mm in 0.2 s
 C_OB = frames.exp_so3(np.array([np.pi, 0.0, 0.0]))  # z_B looks down at the plate, x_B along the track
-
-
-def _box(extents, centre):
-    b = trimesh.creation.box(extents)
-    b.apply_translation(centre)
-    return b
 
 
 @pytest.fixture(scope="module")
