@@ -59,7 +59,8 @@ def _positive(name: str, x: float, allow_zero: bool = False) -> float:
     return x
 
 
-def _normalize_rows(a: np.ndarray) -> np.ndarray:
+def unit_rows(a: np.ndarray) -> np.ndarray:
+    """Each row of ``a`` (N, 3) scaled to unit length."""
     return a / np.linalg.norm(a, axis=1, keepdims=True)
 
 
@@ -88,12 +89,12 @@ class InspectionPath:
         self.surface_T = np.asarray(surface_T, dtype=float)
         self.speed_mps, self.standoff_m = speed, float(standoff_m)
         self._ds = float(ds[0])
-        self.tangent_T = _normalize_rows(np.gradient(p, self._ds, axis=0))
+        self.tangent_T = unit_rows(np.gradient(p, self._ds, axis=0))
         dT = np.gradient(self.tangent_T, self._ds, axis=0)
         self.curvature_1pm = np.linalg.norm(dT, axis=1)
         self.a_T = speed**2 * dT
-        z = -_normalize_rows(np.asarray(normal_T, dtype=float))
-        x = _normalize_rows(self.tangent_T - np.einsum("ij,ij->i", self.tangent_T, z)[:, None] * z)
+        z = -unit_rows(np.asarray(normal_T, dtype=float))
+        x = unit_rows(self.tangent_T - np.einsum("ij,ij->i", self.tangent_T, z)[:, None] * z)
         self.normal_T = -z
         self.C_TR = np.stack([x, np.cross(z, x), z], axis=2)
         rel = np.einsum("nji,njk->nik", self.C_TR[:-1], self.C_TR[1:])  # C_RiRi+1
@@ -292,7 +293,7 @@ def surface_curve(model: TargetModel, start_T, heading_T, up_T, *, length_m: flo
     H = _dilate(height, standoff * cos_a, ds)
     if smooth > 0:
         H = gaussian_filter1d(H, 0.5 * smooth / ds, mode="nearest")
-    normal = _normalize_rows(u[None] - np.gradient(H, ds)[:, None] * h - slope[:, None] * w)
+    normal = unit_rows(u[None] - np.gradient(H, ds)[:, None] * h - slope[:, None] * w)
     P = G + H[:, None] * u - (standoff * slope * cos_a)[:, None] * w
     span = slice(n_ext, len(s) - n_ext)
     P, normal, G, height = P[span], normal[span], G[span], height[span]

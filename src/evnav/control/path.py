@@ -39,7 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from evnav.frames import exp_so3, log_so3
-from evnav.control.guidance import MAX_SPEED_MPS, STANDOFF_RANGE_M, InspectionPath, surface_curve
+from evnav.control.guidance import MAX_SPEED_MPS, STANDOFF_RANGE_M, InspectionPath, surface_curve, unit_rows
 from evnav.target.model import TargetModel
 
 ACCEL_MAX_MPS2 = 2.0e-3  # 45 % of the controller's 4.4e-3 m/s² per axis: the rest is for feedback
@@ -132,11 +132,11 @@ def _blend_frames(model: TargetModel, C0: np.ndarray, C1: np.ndarray, P: np.ndar
              + _smoothstep(np.clip(x2 - 1.0, 0.0, 1.0)) * (look[1] - c_mid)[None])
         u = np.linspace(0.0, 1.0, len(tang))[:, None]
         a = (4.0 * u * (1.0 - u)) ** 2 * np.asarray(look_from_B, dtype=float)  # sensor offset, faded in
-        z = _unit_rows(c - P)
+        z = unit_rows(c - P)
         for _ in range(4):  # fixed point: the sensor's ray P + a_x x + a_y y + λ z passes through c
-            x = _unit_rows(tang - np.einsum("ij,ij->i", tang, z)[:, None] * z)
-            z = _unit_rows(c - P - a[:, :1] * x - a[:, 1:2] * np.cross(z, x))
-        x = _unit_rows(tang - np.einsum("ij,ij->i", tang, z)[:, None] * z)
+            x = unit_rows(tang - np.einsum("ij,ij->i", tang, z)[:, None] * z)
+            z = unit_rows(c - P - a[:, :1] * x - a[:, 1:2] * np.cross(z, x))
+        x = unit_rows(tang - np.einsum("ij,ij->i", tang, z)[:, None] * z)
         C = np.stack([x, np.cross(z, x), z], axis=2)
         C[0], C[-1] = C0, C1
         return C
@@ -149,10 +149,6 @@ def _blend_frames(model: TargetModel, C0: np.ndarray, C1: np.ndarray, P: np.ndar
         C[k] = (exp_so3(axis / np.linalg.norm(axis) * ang) if ang > 1e-12 else np.eye(3)) @ C[k - 1]
     r = log_so3(C[-1].T @ C1)  # left at the end, in the carried frame
     return np.einsum("nij,njk->nik", C, Rotation.from_rotvec(w[:, None] * r).as_matrix())
-
-
-def _unit_rows(a: np.ndarray) -> np.ndarray:
-    return a / np.linalg.norm(a, axis=1, keepdims=True)
 
 
 class LegPath:
