@@ -83,19 +83,19 @@ def test_full_information_fix_gives_the_inverse_information():
     np.testing.assert_allclose(np.concatenate([b.sigma_pos_O[1], b.sigma_att_B[1]]), sig, rtol=1e-6)
 
 
-@pytest.mark.parametrize("fix_error", [None, (2e-3, 5e-3, 0.3)])
+@pytest.mark.parametrize("fix_error", [None, (2e-3, 5e-3, 0.3, 1), (2e-3, 5e-3, 0.3, 2)])
 def test_model_prediction_equals_the_filter_recursion_along_its_nominal(fix_error):
     """Noise-free samples, accelerometers reading the commanded force and fixes at the nominal pose: the
     filter's nominal never moves off its prediction and its P is the bound along that trajectory (the
     filter's correlated-noise accelerometer update against the bound's augmentation; with the fix-error
-    states, their Gauss-Markov decorrelation over the 0.36 m flown)."""
+    states of either order, their decorrelation over the 0.36 m flown)."""
     rng = np.random.default_rng(11)
     dt, per, n_per = 0.01, 10, 120
     P0 = np.diag([4e-4] * 3 + [1e-6] * 3 + [7.6e-5] * 3 + [6e-8] * 3 + [1.5e-12] * 3)
     noise = ProcessNoise(sigma_g=2.9e-5, sigma_a=5e-4, sigma_bg=5e-7, sigma_ba=2.5e-5, q_acc=1e-7)
     x0 = NominalState.from_arrays(0.0, [0.6, 0.1, 0.0], [0.0, 0.0, 0.03], frames.exp_quat(np.array([0.1, 0.5, -0.2])))
-    fe = {} if fix_error is None else dict(zip(("fix_error_pos_m", "fix_error_att_rad", "fix_error_length_m"),
-                                               fix_error))
+    fe = {} if fix_error is None else dict(zip(("fix_error_pos_m", "fix_error_att_rad", "fix_error_length_m",
+                                                "fix_error_order"), fix_error))
     ekf = ErrorStateEKF(x0, P0, N, noise, prediction="model", floor_pos_m=0.0, floor_att_rad=0.0,
                         info_eig_min=1e-6, **fe)
     omega = np.array([0.01, -0.03, 0.02])
@@ -311,7 +311,7 @@ def test_bound_from_a_short_run_stays_below_the_filter_sigma(tmp_path):
     np.testing.assert_allclose(sig[late][:, IDX_BA], err["sigma_b_a"][late], rtol=0.01)
     # with the shape-model error as the filter models it (the run's nav_fix_error, from the config)
     a = r.log["attrs"]["nav_fix_error"]
-    np.testing.assert_allclose(a, [2e-3, np.radians(0.3), 0.5], rtol=1e-12)
+    np.testing.assert_allclose(a, [2e-3, np.radians(0.3), 0.5, 1], rtol=1e-12)
     bs = bound_from_log(r.log, shape_model=True)
     sig_s = sigma_at(bs, err["t"])
     assert np.all(sig_s >= sig * (1.0 - 1e-9))  # more unknowns: never tighter

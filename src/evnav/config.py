@@ -91,6 +91,7 @@ class NavConfig(_Model):
     fix_error_pos_mm: float = Field(2.0, ge=0.0, le=100.0, description="correlated fix error (shape model), 1-sigma")
     fix_error_att_deg: float = Field(0.3, ge=0.0, le=10.0)
     fix_error_length_m: float = Field(0.5, gt=0.0, le=100.0, description="distance over which it decorrelates")
+    fix_error_order: Literal[1, 2] = Field(1, description="1: first-order Gauss-Markov, 2: smooth (Matérn 3/2)")
     fix_info_scale: float = Field(0.01, gt=0.0, le=1.0, description="share of the point information a fix keeps")
     fix_prior_frac: float = Field(
         0.3, ge=0.0, le=1.0, description="a fix's sigma is at least this share of the prior's in each direction"

@@ -25,7 +25,7 @@ import numpy as np
 from evnav.messages import IDX_BA, N_ERR, FixReport, NavState, PoseFix
 from evnav.nav import strapdown as sd
 from evnav.nav.transition import (  # noqa: F401  (error_transition, ProcessNoise: part of this module's API)
-    ProcessNoise, _check_prediction, _transition, error_transition, predict_cov,
+    ProcessNoise, _check_prediction, _transition, error_transition, fix_error_prior, fix_error_transition, predict_cov,
 )
 from evnav.nav.updates import (  # noqa: F401  (the update functions: part of this module's API)
     IDX_FIX, _kalman_update, _pose_update, chi2_gate, error_state, inject, nees, pose_residual, pose_update,
@@ -50,20 +50,21 @@ class ErrorStateEKF:
     remaining keywords: :func:`pose_update`.
 
     ``fix_error_pos_m`` [m], ``fix_error_att_rad`` [rad] (1σ per axis, either non-zero) and
-    ``fix_error_length_m`` [m] add the fix error as six states ``IDX_FIX`` (``[p_O; theta_B]``): the
+    ``fix_error_length_m`` [m] add the fix error as states ``IDX_FIX`` (``b = [p_O; theta_B]``): the
     error the shape model's as-built deviation puts into every fix, alike for fixes taken close
-    together. It decorrelates with the distance flown, ``rho = exp(-|dp| / length)`` per block,
-    ``b <- rho b``, ``P_bb <- rho^2 P_bb + (1 - rho^2) sigma^2`` (first-order Gauss-Markov); a fix
-    measures ``pose + b`` (Bryson and Henrikson 1968; Bar-Shalom et al. 2001, sec. 8.3). ``P`` is the
-    15x15 marginal either way.
+    together. It decorrelates with the distance flown ``|dp|`` per block
+    (:func:`transition.fix_error_transition`): ``fix_error_order`` 1 a first-order Gauss-Markov
+    process (six states), 2 a smooth second-order one with the rates ``b'`` per metre (twelve states,
+    ``[b; b']``); a fix measures ``pose + b`` (Bryson and Henrikson 1968; Bar-Shalom et al. 2001,
+    sec. 8.3). ``P`` is the 15x15 marginal either way.
     """
 
     def __init__(self, nominal: sd.NominalState, P0: np.ndarray, n: float, noise: ProcessNoise, *,
                  prediction: str = "imu", cov_every: int = 10, gate_prob: float = 0.9999,
                  floor_pos_m: float = 1e-3, floor_att_rad: float = 1e-3, info_eig_min: float = 100.0,
                  char_length_m: float = 0.5, max_prior_sigma_m: float = np.inf, fix_error_pos_m: float = 0.0,
-                 fix_error_att_rad: float = 0.0, fix_error_length_m: float = 0.5, info_scale: float = 1.0,
-                 prior_frac: float = 0.0):
+                 fix_error_att_rad: float = 0.0, fix_error_length_m: float = 0.5, fix_error_order: int = 1,
+                 info_scale: float = 1.0, prior_frac: float = 0.0):
         P0 = np.array(P0, dtype=float)
         if P0.shape != (N_ERR, N_ERR) or not np.all(np.isfinite(P0)):
             raise ValueError(f"initial covariance P0 has shape {P0.shape} or is not finite; expected 15x15")
@@ -75,16 +76,20 @@ class ErrorStateEKF:
                 raise ValueError(f"{k}={v!r} must be finite and non-negative")
         if not (math.isfinite(fix_error_length_m) and fix_error_length_m > 0.0):
             raise ValueError(f"fix_error_length_m={fix_error_length_m!r} must be positive")
+        if fix_error_order not in (1, 2):
+            raise ValueError(f"fix_error_order={fix_error_order!r} must be 1 or 2")
         self.x = nominal
         self._fix_var = np.array([fix_error_pos_m**2] * 3 + [fix_error_att_rad**2] * 3)
         self._fix_length = float(fix_error_length_m)
-        self._aug = bool(self._fix_var.any())
-        self._nx = N_ERR + 6 if self._aug else N_ERR
+        self._fix_order = int(fix_error_order)
+        nb = 6 * self._fix_order if self._fix_var.any() else 0
+        self._nx = N_ERR + nb
+        self._B = slice(N_ERR, self._nx)  # all fix-error states (IDX_FIX, the errors a fix measures, first)
         self._P = np.zeros((self._nx, self._nx))
         self._P[:N_ERR, :N_ERR] = 0.5 * (P0 + P0.T)
-        if self._aug:
-            self._P[IDX_FIX, IDX_FIX] = np.diag(self._fix_var)
-        self.b_fix = np.zeros(6)  # estimate of the fix error (zero without the fix-error states)
+        if nb:
+            self._P[self._B, self._B] = fix_error_prior(self._fix_var, self._fix_length, self._fix_order)
+        self._b = np.zeros(nb)  # estimate of the fix-error states
         self.n = float(n)
         self.noise = noise
         self.cov_every = int(cov_every)
@@ -110,18 +115,24 @@ class ErrorStateEKF:
     def P(self) -> np.ndarray:
         """Error-state covariance at ``x.t`` (15x15; the marginal of the 21 states with fix errors)."""
         self._flush()
-        return self._P[:N_ERR, :N_ERR] if self._aug else self._P
+        return self._P[:N_ERR, :N_ERR]
 
     @property
-    def fix_error(self) -> tuple[float, float, float]:
-        """The fix-error model ``(sigma_pos [m], sigma_att [rad], length [m])`` (zeros: no such states)."""
-        return float(np.sqrt(self._fix_var[0])), float(np.sqrt(self._fix_var[3])), self._fix_length
+    def fix_error(self) -> tuple[float, float, float, int]:
+        """The fix-error model ``(sigma_pos [m], sigma_att [rad], length [m], order)`` (zero sigmas: no
+        such states)."""
+        return float(np.sqrt(self._fix_var[0])), float(np.sqrt(self._fix_var[3])), self._fix_length, self._fix_order
+
+    @property
+    def b_fix(self) -> np.ndarray:
+        """Estimate of the fix error ``[p_O; theta_B]`` (6,; zeros without the fix-error states)."""
+        return self._b[:6].copy() if self._b.size else np.zeros(6)
 
     @property
     def P_fix(self) -> np.ndarray:
         """Covariance of the fix-error estimate ``b_fix`` (6x6; zeros without the fix-error states)."""
         self._flush()
-        return self._P[IDX_FIX, IDX_FIX].copy() if self._aug else np.zeros((6, 6))
+        return self._P[IDX_FIX, IDX_FIX].copy() if self._b.size else np.zeros((6, 6))
 
     @property
     def prediction(self) -> str:
@@ -197,25 +208,26 @@ class ErrorStateEKF:
         else:
             ax, ay, az = x0.b_a.tolist()
             Phi, Qd, _, _ = _transition(x0, self.n, T, tx, ty, tz, s3 * k - ax, s4 * k - ay, s5 * k - az, noise)
-        if self._aug:  # fix error: Gauss-Markov over the distance flown in the block
-            rho = math.exp(-math.dist(self.x.p_O.tolist(), x0.p_O.tolist()) / self._fix_length)
-            P, X = self._P, IDX_FIX
+        if self._b.size:  # fix error: over the distance flown in the block
+            Fb, Qb = fix_error_transition(math.dist(self.x.p_O.tolist(), x0.p_O.tolist()), self._fix_var,
+                                          self._fix_length, self._fix_order)
+            P, X = self._P, self._B
             Pn = np.empty_like(P)
             Pn[:N_ERR, :N_ERR] = predict_cov(P[:N_ERR, :N_ERR], Phi, Qd)
-            Pn[:N_ERR, X] = rho * (Phi @ P[:N_ERR, X])
+            Pn[:N_ERR, X] = Phi @ P[:N_ERR, X] @ Fb.T
             Pn[X, :N_ERR] = Pn[:N_ERR, X].T
-            Pn[X, X] = rho * rho * P[X, X] + np.diag((1.0 - rho * rho) * self._fix_var)
-            self._P = Pn
-            self.b_fix = rho * self.b_fix
+            Pn[X, X] = Fb @ P[X, X] @ Fb.T + Qb
+            self._P = 0.5 * (Pn + Pn.T)
+            self._b = Fb @ self._b
         else:
             self._P = predict_cov(self._P, Phi, Qd)
         if self._model:
-            # sec. 10: E[dx s_B^T] <- Phi E[dx s_B^T] + [Gamma C_m; 0] q_s^2 (fix error: rho E[b s_B^T])
+            # sec. 10: E[dx s_B^T] <- Phi E[dx s_B^T] + [Gamma C_m; 0] q_s^2 (fix error: F_b E[b s_B^T])
             c = np.zeros((self._nx, 3))
             if self._cxs is not None:
                 c[:N_ERR] = Phi @ self._cxs[:N_ERR]
-                if self._aug:
-                    c[IDX_FIX] = rho * self._cxs[IDX_FIX]
+                if self._b.size:
+                    c[self._B] = Fb @ self._cxs[self._B]
             c[0:6] += qs2 * (Gam @ Cm)
             self._cxs = c
         self._pending = 0
@@ -226,10 +238,9 @@ class ErrorStateEKF:
         ``guard=False`` skips the ambiguity guard (a fix whose ambiguity was resolved by acquisition)."""
         self._flush()
         kw = self.update_kw if guard else {**self.update_kw, "max_prior_sigma_m": np.inf}
-        self.x, self._P, rep, A = _pose_update(self.x, self._P, fix, **kw, b_fix=self.b_fix if self._aug else None)
+        self.x, self._P, rep, A = _pose_update(self.x, self._P, fix, **kw, b_fix=self.b_fix if self._b.size else None)
         if A is not None:
-            if self._aug:
-                self.b_fix = self.b_fix + rep["dx"][IDX_FIX]
+            self._b = self._b + rep["dx"][self._B]
             if self._cxs is not None:
                 self._cxs = A @ self._cxs
         extra = {k: rep[k] for k in ("gate", "info_eigs", "observed_dirs")}
@@ -289,8 +300,8 @@ class ErrorStateEKF:
         z = fm - fc - x.b_a
         S = self._P[IDX_BA, IDX_BA] + R + M[IDX_BA] + M[IDX_BA].T
         self.x, self._P, rep, _ = _kalman_update(x, self._P, z, H, R, self.update_kw["gate_prob"], M)
-        if self._aug and rep["accepted"]:
-            self.b_fix = self.b_fix + rep["dx"][IDX_FIX]
+        if rep["accepted"]:
+            self._b = self._b + rep["dx"][self._B]
         self._reset_accel_block()
         out = {"t": x.t, "T": T, "accepted": rep["accepted"], "reason": rep["reason"], "nis": rep["nis"],
                "dof": 3, "gate": rep["gate"], "z": z, "sigma": np.sqrt(np.diag(S))}

@@ -224,3 +224,38 @@ def predict_cov(P: np.ndarray, Phi: np.ndarray, Qd: np.ndarray) -> np.ndarray:
     """``P+ = Phi P Phi^T + Qd`` (eq. 10), symmetrised."""
     P = Phi @ P @ Phi.T + Qd
     return 0.5 * (P + P.T)
+
+
+def fix_error_prior(var: np.ndarray, length: float, order: int) -> np.ndarray:
+    """Stationary covariance of the fix-error states (docs/navigation.md, sec. 3): ``diag(var)`` for
+    ``order`` 1 (``b``, 6); for ``order`` 2 (``[b; b']``, 12, ``b'`` the rate per metre flown)
+    ``diag(var, var / length^2)``."""
+    var = np.asarray(var, dtype=float)
+    return np.diag(var) if order == 1 else np.diag(np.concatenate([var, var / length**2]))
+
+
+def fix_error_transition(dist: float, var: np.ndarray, length: float, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(F, Q)`` of the fix-error states over ``dist`` [m] flown, per component of variance ``var``
+    (6,) and length ``length`` [m] (docs/navigation.md, sec. 3).
+
+    ``order`` 1: first-order Gauss-Markov, ``F = rho I``, ``Q = (1 - rho^2) diag(var)``,
+    ``rho = exp(-dist / length)`` (correlation ``exp(-d / l)``: rough, its change over ``d`` grows as
+    ``sqrt(d)``). ``order`` 2: the Matérn-3/2 process ``b'' = -lam^2 b - 2 lam b' + w`` with
+    ``lam = 1 / length`` (correlation ``(1 + d / l) exp(-d / l)``: smooth, its change grows as ``d``;
+    its curvature at zero that of a Gaussian correlation ``exp(-d^2 / 2 l^2)``),
+    ``F = exp(-x) [[1 + x, d], [-lam x, 1 - x]]``, ``x = lam d``, ``Q = P_inf - F P_inf F^T``
+    (Hartikainen & Särkkä 2010), laid out ``[b (6); b' (6)]``.
+    """
+    var = np.asarray(var, dtype=float)
+    if order == 1:
+        rho = math.exp(-dist / length)
+        return rho * np.eye(6), np.diag((1.0 - rho * rho) * var)
+    lam = 1.0 / length
+    x = lam * dist
+    e = math.exp(-x)
+    f = np.array([[e * (1.0 + x), e * dist], [-e * lam * x, e * (1.0 - x)]])
+    p_inf = np.diag([1.0, lam * lam])
+    q = p_inf - f @ p_inf @ f.T  # per unit variance
+    F = np.kron(f, np.eye(6))
+    Q = np.kron(0.5 * (q + q.T), np.diag(var))
+    return F, Q

@@ -2,7 +2,8 @@
 ESKF reset, and the projected pose-fix update (docs/conventions.md, sec. 8).
 
 Error state as in :mod:`evnav.nav.eskf`: ``[dp_O, dv_O, dtheta_B, db_a, db_g]`` (15) and, in the
-navigator's filter, six fix-error states ``IDX_FIX`` after them.
+navigator's filter, the fix-error states after them (``IDX_FIX``: the six a fix measures, then
+their rates with a second-order model).
 """
 
 from __future__ import annotations
@@ -49,8 +50,8 @@ def pose_residual(nominal: sd.NominalState, p_fix: np.ndarray, q_fix: np.ndarray
 def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
     """Gated EKF update (eq. 11-13) with Joseph covariance and the ESKF reset. ``y = z - H 0``.
 
-    ``P`` is 15x15 or, with the fix-error states, 21x21 (``dx`` as long; :func:`inject` takes its first
-    15). ``M = E[dx v^T]`` (nxk): correlation of the prior error with the measurement noise ``v``
+    ``P`` is 15x15 or, with the fix-error states, larger (``dx`` as long; :func:`inject` takes its
+    first 15). ``M = E[dx v^T]`` (nxk): correlation of the prior error with the measurement noise ``v``
     (docs/conventions.md, sec. 10; Simon 2006, sec. 7.1), None for none. Returns
     ``(nominal, P, report, A)`` with ``A = G (I - K H)`` the map of the prior error onto the new one
     (None when gated).
@@ -87,7 +88,7 @@ def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
 def _pose_H(U_t: np.ndarray, n: int = N_ERR, sens: np.ndarray | None = None) -> np.ndarray:
     """``U^T H`` for ``H`` selecting ``[dp_O, dtheta_B]`` out of the ``n`` error states, plus the
     fix's assembly sensitivity ``sens`` (6x6 on ``[dv_O, dtheta_B]``, :class:`messages.PoseFix`) and,
-    when ``n`` is 21, the fix error ``IDX_FIX`` (the fix measures the pose plus its error)."""
+    when ``n`` > 15, the fix error ``IDX_FIX`` (the fix measures the pose plus its error)."""
     H = np.zeros((U_t.shape[0], n))
     H[:, IDX_P] = U_t[:, 0:3]
     H[:, IDX_TH] = U_t[:, 3:6]
@@ -150,7 +151,7 @@ def pose_update(nominal: sd.NominalState, P: np.ndarray, fix: PoseFix, gate_prob
 def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_eig_min, char_length_m,
                  max_prior_sigma_m=np.inf, b_fix=None, info_scale=1.0, prior_frac=0.0):
     """:func:`pose_update` that also returns the error map ``A`` of :func:`_kalman_update`. With a
-    21x21 ``P`` the fix measures the pose plus the fix error whose estimate is ``b_fix`` (6,)."""
+    ``P`` larger than 15x15 the fix measures the pose plus the fix error whose estimate is ``b_fix`` (6,)."""
     p_fix, q_fix = _check_pose(fix.p_O, fix.q_OB)
     info = np.asarray(fix.info, dtype=float)
     if info.shape != (6, 6) or not np.all(np.isfinite(info)):

@@ -172,11 +172,12 @@ def build(cfg: ScenarioConfig) -> Setup:
     noise = ProcessNoise(sigma_g=spec.sigma_g, sigma_a=spec.sigma_a, sigma_bg=spec.sigma_bg, sigma_ba=spec.sigma_ba,
                          thrust_frac_sigma=n.thrust_error_pct * 1e-2)
     # The fix error the shape model's as-built deviation causes is alike for fixes taken close together:
-    # six Gauss-Markov states over the distance flown (docs/navigation.md, sec. 3).
+    # Gauss-Markov states over the distance flown (docs/navigation.md, sec. 3).
     ekf = ErrorStateEKF(nominal, P0, dynamics.n, noise, prediction=n.prediction, cov_every=10, gate_prob=n.gate_prob,
                         floor_pos_m=n.fix_floor_pos_mm * 1e-3, floor_att_rad=np.radians(n.fix_floor_att_deg),
                         fix_error_pos_m=n.fix_error_pos_mm * 1e-3, fix_error_att_rad=np.radians(n.fix_error_att_deg),
-                        fix_error_length_m=n.fix_error_length_m, info_scale=n.fix_info_scale,
+                        fix_error_length_m=n.fix_error_length_m, fix_error_order=n.fix_error_order,
+                        info_scale=n.fix_info_scale,
                         prior_frac=n.fix_prior_frac,
                         max_prior_sigma_m=n.max_prior_sigma_mm * 1e-3)
     rig = laser_rig(cfg)

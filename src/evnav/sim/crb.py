@@ -22,13 +22,14 @@ update of the filter, written as an augmentation).
 The bound is what no estimator of this model can beat given the fixes' point noise; the achieved
 error also contains what the information ignores (as-built deviation, scan assembly), which is why
 the filter adds its floor. With ``fix_error`` the bound also carries the shape-model error as the
-filter models it (:class:`evnav.nav.eskf.ErrorStateEKF`, ``IDX_FIX``): six first-order Gauss-Markov
-states ``b = [b_p (O); b_theta (B)]`` of 1σ ``sigma_p``, ``sigma_theta`` decorrelating over the
-distance flown, here the TRUE distance of each period (Bar-Shalom, Li & Kirubarajan 2001, sec. 8.3)::
+filter models it (:class:`evnav.nav.eskf.ErrorStateEKF`, ``IDX_FIX``): the states
+``b = [b_p (O); b_theta (B)]`` of 1σ ``sigma_p``, ``sigma_theta`` (and with a second-order model their
+rates) decorrelating over the distance flown, here the TRUE distance of each period
+(:func:`evnav.nav.transition.fix_error_transition`; Bar-Shalom, Li & Kirubarajan 2001, sec. 8.3)::
 
-    rho = exp(-|p_O(t[k+1]) - p_O(t[k])| / length),   b <- rho b,   P_bb <- rho^2 P_bb + (1 - rho^2) sigma^2
+    [b; b'] <- F(|p_O(t[k+1]) - p_O(t[k])|) [b; b'] + w,   Var(w) = Q(|p_O(t[k+1]) - p_O(t[k])|)
 
-and a fix measures the pose plus ``b`` (``H = [H_p, H_theta, I_6]``). No estimator relative to the
+and a fix measures the pose plus ``b`` (``H = [H_p, H_theta, I_6, 0]``). No estimator relative to the
 shape model can remove the part of ``b`` the motion does not average out. Left out: the fix's
 coupling to the prediction that assembled its scan (a property of the estimator, not of the
 measurements), and with ``prediction="imu"`` the true specific force in ``Phi`` is taken as the
@@ -45,12 +46,11 @@ import numpy as np
 from evnav import frames
 from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR, ImuSample
 from evnav.nav.eskf import IDX_FIX, ProcessNoise, error_transition
+from evnav.nav.transition import fix_error_prior, fix_error_transition
 from evnav.nav.strapdown import NominalState, attitude_step, hill_discrete, round_dt
 from evnav.sensors.imu import DEG_PER_H, UG
 from evnav.sim.log import read_log
 
-_NA = N_ERR + 9  # error state, fix error b (IDX_FIX) and the integrated sensed acceleration error s_B
-_S = slice(N_ERR + 6, _NA)
 _I3 = np.eye(3)
 
 
@@ -136,26 +136,32 @@ def _joseph(P: np.ndarray, Hx: np.ndarray, R: np.ndarray) -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
-def _info_rows(info: np.ndarray) -> np.ndarray:
-    """``L^T H`` (k, 24) with ``L L^T = info`` (6x6 in ``[dp_O, dtheta_B]``): ``k`` unit-noise
+def _info_rows(info: np.ndarray, n: int) -> np.ndarray:
+    """``L^T H`` (k, n) with ``L L^T = info`` (6x6 in ``[dp_O, dtheta_B]``): ``k`` unit-noise
     measurements carrying the information of the positive eigen-directions, of the pose plus the fix
-    error (``H = [H_p, H_theta, I_6]``)."""
+    error (``H = [H_p, H_theta, I_6, 0]``)."""
     lam, V = np.linalg.eigh(0.5 * (info + info.T))
     keep = lam > 1e-12 * max(float(lam[-1]), 0.0)
     Lt = (V[:, keep] * np.sqrt(lam[keep])).T
-    Hx = np.zeros((Lt.shape[0], _NA))
+    Hx = np.zeros((Lt.shape[0], n))
     Hx[:, IDX_P] = Lt[:, 0:3]
     Hx[:, IDX_TH] = Lt[:, 3:6]
     Hx[:, IDX_FIX] = Lt
     return Hx
 
 
-def _check_fix_error(fix_error, p_O, K: int) -> tuple[np.ndarray, float, np.ndarray]:
-    """``(var_b (6,) [m^2, rad^2], length [m], p_O (K+1, 3) [m])`` of ``fix_error = (sigma_p [m],
-    sigma_theta [rad], length [m])``; no fix error (zero variances) for None."""
+def _check_fix_error(fix_error, p_O, K: int) -> tuple[np.ndarray, float, int, np.ndarray]:
+    """``(var_b (6,) [m^2, rad^2], length [m], order, p_O (K+1, 3) [m])`` of ``fix_error = (sigma_p
+    [m], sigma_theta [rad], length [m][, order])`` (order 1 when left out); no fix error (zero
+    variances) for None."""
     if fix_error is None:
-        return np.zeros(6), 1.0, np.zeros((K + 1, 3))
-    sp, sa, length = (float(v) for v in fix_error)
+        return np.zeros(6), 1.0, 1, np.zeros((K + 1, 3))
+    if len(fix_error) not in (3, 4):
+        raise ValueError(f"fix_error={fix_error!r} must be (sigma_p, sigma_theta, length[, order])")
+    sp, sa, length = (float(v) for v in fix_error[:3])
+    order = int(fix_error[3]) if len(fix_error) == 4 else 1
+    if order not in (1, 2):
+        raise ValueError(f"fix error order {fix_error[3]!r} must be 1 or 2")
     if not (math.isfinite(sp) and sp >= 0.0 and math.isfinite(sa) and sa >= 0.0):
         raise ValueError(f"fix error sigmas {sp!r} m, {sa!r} rad must be finite and non-negative")
     if not (math.isfinite(length) and length > 0.0):
@@ -164,7 +170,7 @@ def _check_fix_error(fix_error, p_O, K: int) -> tuple[np.ndarray, float, np.ndar
     if p_O is None or p_O.shape != (K + 1, 3) or not np.isfinite(p_O).all():
         raise ValueError(f"fix error states need the true positions p_O as finite ({K + 1}, 3), got "
                          f"{None if p_O is None else p_O.shape}")
-    return np.array([sp * sp] * 3 + [sa * sa] * 3), length, p_O
+    return np.array([sp * sp] * 3 + [sa * sa] * 3), length, order, p_O
 
 
 def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq: np.ndarray,
@@ -179,8 +185,8 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
     accelerometer update of the period that ended there (the loop's order). ``P0`` (15x15) is the
     prior at ``t[0]``; ``noise``, ``n`` [rad/s] and ``prediction`` those of the filter.
 
-    ``fix_error = (sigma_p [m], sigma_theta [rad], length [m])`` adds the fix-error states (module
-    docstring; stationary prior ``P_bb = sigma^2``), decorrelating over the distance between the true
+    ``fix_error = (sigma_p [m], sigma_theta [rad], length [m][, order])`` adds the fix-error states
+    (module docstring; stationary prior, order 1 when left out), decorrelating over the distance between the true
     positions ``p_O`` (K+1, 3) [m] at the boundaries; None: the fixes' point noise only.
     """
     t = np.asarray(t, dtype=float)
@@ -201,16 +207,19 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
     for k, info in zip(at, fix_info[ok]):
         if 1 <= k <= K:
             fixes_at.setdefault(int(k), []).append(info)
-    var_b, length, p_O = _check_fix_error(fix_error, p_O, K)
+    var_b, length, order, p_O = _check_fix_error(fix_error, p_O, K)
     model = prediction == "model"
-    P = np.zeros((_NA, _NA))
+    nb = 6 * order
+    B, S = slice(N_ERR, N_ERR + nb), slice(N_ERR + nb, N_ERR + nb + 3)  # fix error; integrated sensed error s_B
+    na = N_ERR + nb + 3
+    P = np.zeros((na, na))
     P[:N_ERR, :N_ERR] = np.asarray(P0, dtype=float)
-    P[IDX_FIX, IDX_FIX] = np.diag(var_b)
+    P[B, B] = fix_error_prior(var_b, length, order)
     out = np.empty((K + 1, N_ERR))
     out_b = np.empty((K + 1, 6))
     out[0], out_b[0] = np.diag(P)[:N_ERR], var_b
     zero = np.zeros(3)
-    F = np.eye(_NA)
+    F = np.eye(na)
     for k in range(K):
         T = round_dt(t[k + 1] - t[k])
         dth = body_increment(q_OB[k], q_OB[k + 1], n, T)
@@ -218,31 +227,29 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
         imu = ImuSample(t[k] + T, T, dth / T, f_cmd_B[k])
         Phi, Qd = error_transition(nom, imu, n, noise, prediction=prediction, f_cmd_B=f_cmd_B[k],
                                    f_cmd_sq=f_cmd_sq[k])
-        rho = math.exp(-math.dist(p_O[k + 1], p_O[k]) / length)  # Gauss-Markov over the true distance
+        Q = np.zeros((na, na))
         F[:N_ERR, :N_ERR] = Phi
-        F[IDX_FIX, IDX_FIX] = rho * np.eye(6)
-        Q = np.zeros((_NA, _NA))
+        F[B, B], Q[B, B] = fix_error_transition(math.dist(p_O[k + 1], p_O[k]), var_b, length, order)  # true distance
         Q[:N_ERR, :N_ERR] = Qd
-        Q[IDX_FIX, IDX_FIX] = np.diag((1.0 - rho * rho) * var_b)
         if model:  # sec. 10: E[dx s^T] <- Phi E[dx s^T] + q_s^2 [Gamma C_m; 0], Var(s) += q_s^2 T
             qs2 = noise.sensed_psd(float(f_cmd_sq[k]))
             qm, _ = attitude_step(tuple(q_OB[k]), n, T, *dth)
-            Q[0:6, _S] = qs2 * (hill_discrete(n, T)[1] @ frames.quat_to_dcm(np.array(qm)))
-            Q[_S, 0:6] = Q[0:6, _S].T
-            Q[_S, _S] = qs2 * T * _I3
+            Q[0:6, S] = qs2 * (hill_discrete(n, T)[1] @ frames.quat_to_dcm(np.array(qm)))
+            Q[S, 0:6] = Q[0:6, S].T
+            Q[S, S] = qs2 * T * _I3
         P = F @ P @ F.T + Q  # eq. 10 on [dx, b, s]
         P = 0.5 * (P + P.T)
         for info in fixes_at.get(k + 1, ()):
-            Hx = _info_rows(info)
+            Hx = _info_rows(info, na)
             if Hx.shape[0]:
                 P = _joseph(P, Hx, np.eye(Hx.shape[0]))
         if model:  # accelerometers over the period: z = db_a + s / T + n_bar
-            Hx = np.zeros((3, _NA))
+            Hx = np.zeros((3, na))
             Hx[:, IDX_BA] = _I3
-            Hx[:, _S] = _I3 / T
+            Hx[:, S] = _I3 / T
             P = _joseph(P, Hx, (noise.sigma_a**2 / T) * _I3)
-            P[_S, :] = 0.0  # a new period: s starts at zero
-            P[:, _S] = 0.0
+            P[S, :] = 0.0  # a new period: s starts at zero
+            P[:, S] = 0.0
         d = np.diag(P)
         out[k + 1], out_b[k + 1] = d[:N_ERR], d[IDX_FIX]
     return Bound(t, out, int(sum(len(v) for v in fixes_at.values())), out_b)
@@ -261,15 +268,15 @@ def bound_from_log(log, *, shape_model: bool = False, fix_error=None) -> Bound:
     ``Recorder.to_log``): the true attitude, position and mass (channel ``truth``), the thruster
     on-times (``thrusters``), the fixes' information (``fix.info``) and the filter's model (attributes
     written by :func:`evnav.sim.loop.closed_loop`). ``shape_model``: with the fix-error states, of the
-    run's ``nav_fix_error`` ``[sigma_p [m], sigma_theta [rad], length [m]]`` or of ``fix_error`` (the
-    same three) when given. ``ValueError`` naming what is missing."""
+    run's ``nav_fix_error`` ``[sigma_p [m], sigma_theta [rad], length [m], order]`` or of ``fix_error``
+    (the same) when given. ``ValueError`` naming what is missing."""
     a, truth, thr = log["attrs"], log["truth"], log["thrusters"]
     if fix_error is not None and not shape_model:
         raise ValueError(f"fix_error={fix_error!r} given without shape_model=True")
     if shape_model and fix_error is None:
         if "nav_fix_error" not in a:
             raise ValueError("log attribute nav_fix_error is missing (a run from before it was recorded): "
-                             "pass fix_error=(sigma_p_m, sigma_theta_rad, length_m)")
+                             "pass fix_error=(sigma_p_m, sigma_theta_rad, length_m, order)")
         fix_error = tuple(np.asarray(a["nav_fix_error"], dtype=float).tolist())
     period = float(a["control_period_s"])
     t = np.append(thr["t"], thr["t"][-1] + period)

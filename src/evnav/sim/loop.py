@@ -159,7 +159,7 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False) -> O
 def _record_model(rec: Recorder, s: Setup) -> None:
     """What an offline bound needs of the filter's model and the thrusters (sim/crb.py): the filter's
     prediction, mean motion [rad/s], noise densities, initial covariance and fix error (1σ position
-    [m], attitude [rad], decorrelation length [m]); the thrusters' nominal directions in B and thrust
+    [m], attitude [rad], decorrelation length [m], model order); the thrusters' nominal directions in B and thrust
     [N]; the control period [s]."""
     ekf, layout = s.navigator.ekf, s.vehicle.layout
     rec.set_attr("nav_prediction", ekf.prediction)
