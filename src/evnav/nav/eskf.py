@@ -9,8 +9,8 @@ The derivation of every block is in docs/conventions.md, sec. 6-10. Vocabulary a
   information matrix, keeping the prior in directions the fix does not constrain (projected update),
   with a chi-square gate;
 - :class:`ErrorStateEKF` holds ``x`` and ``P``, propagates ``P`` with :mod:`evnav.nav.transition`
-  over blocks of samples, and may carry six more states: the fix error that the shape model's
-  as-built deviation causes, a first-order Gauss-Markov process over the distance flown
+  over blocks of samples, and may carry six (or twelve) more states: the fix error that the shape
+  model's as-built deviation causes, a Gauss-Markov process over the distance flown
   (docs/navigation.md, sec. 3); with ``prediction="model"`` eq. 5 is driven by
   the commanded thrust and the accelerometers are a measurement (:meth:`ErrorStateEKF.update_accel`,
   correlated-noise update; docs/conventions.md, sec. 10).
@@ -113,7 +113,7 @@ class ErrorStateEKF:
 
     @property
     def P(self) -> np.ndarray:
-        """Error-state covariance at ``x.t`` (15x15; the marginal of the 21 states with fix errors)."""
+        """Error-state covariance at ``x.t`` (15x15; the marginal of all states with fix errors)."""
         self._flush()
         return self._P[:N_ERR, :N_ERR]
 
