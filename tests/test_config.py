@@ -24,6 +24,7 @@ def test_defaults_are_the_default_mission():
         ({"target": {"scale": 0}}, "target.scale"),
         ({"nav": {"scan_window_s": float("nan")}}, "nav.scan_window_s"),
         ({"nav": {"fix_error_order": 3}}, "nav.fix_error_order"),
+        ({"nav": {"verify_sigma_mm": -1}}, "nav.verify_sigma_mm"),
         ({"laser": {"typo": 1}}, "laser.typo"),
         ({"control": {"rate_hz": 7}}, "control.rate_hz"),
         ({"laser": {"dropouts_s": [[50, 40]]}}, "dropouts_s"),

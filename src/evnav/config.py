@@ -113,6 +113,10 @@ class NavConfig(_Model):
     match_latency_s: float = Field(
         0.2, ge=0.0, le=5.0, description="a scan's fix is ready this long after its reference time (matcher thread)"
     )
+    verify_sigma_mm: float = Field(
+        3.0, ge=0.0, le=1000.0,
+        description="match again from starts a prior sigma away where the prior is wider than this (0: off)",
+    )
 
 
 class LegConfig(_Model):

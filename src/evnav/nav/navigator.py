@@ -37,6 +37,7 @@ from evnav.nav.eskf import ErrorStateEKF
 from evnav.nav.matching import match_scan, to_pose_fix
 from evnav.nav.scan import assemble_scan, interpolate_pose
 from evnav.nav.thrust_model import ThrustModel
+from evnav.nav.verify import verify_match
 
 NO_DATA = "too few points"  # FixReport.reason of a window with no surface in view (not a rejection)
 _EPS_T = 1e-9  # [s] times this close are the same instant
@@ -51,7 +52,10 @@ class Navigator:
     far back a fix may refer (default ``max(2, 2 match_latency_s + scan_window_s)``). A scan is
     acquired (:func:`evnav.nav.acquire.acquire`, ``acquire_kwargs``) when the prior standard
     deviation of the scan centroid across the surface exceeds ``acquire_sigma_m`` [m] or the
-    navigator is lost.
+    navigator is lost. ``verify_sigma_m`` [m] > 0: a tracking match is matched again from starts a
+    prior σ away along each direction it claims where the prior σ exceeds this, and keeps only the
+    directions where they agree (:func:`evnav.nav.verify.verify_match`);
+    0 verifies nothing.
     """
 
     def __init__(
@@ -74,6 +78,7 @@ class Navigator:
         buffer_s: float | None = None,
         acquire_sigma_m: float = 0.015,
         acquire_kwargs: dict | None = None,
+        verify_sigma_m: float = 0.0,
     ):
         self.ekf = ekf
         if ekf.prediction == "model" and thrust_model is None:
@@ -102,6 +107,9 @@ class Navigator:
             raise ValueError(f"navigator buffer_s={buffer_s!r} must be finite and >= match_latency_s")
         self.acquire_sigma_m = float(acquire_sigma_m)
         self.acquire_kwargs = dict(acquire_kwargs or {})
+        if not (np.isfinite(verify_sigma_m) and verify_sigma_m >= 0):
+            raise ValueError(f"navigator verify_sigma_m must be >= 0, got {verify_sigma_m!r}")
+        self.verify_sigma_m = float(verify_sigma_m)
         self._hist: list = []  # (t, p_O, q_OB) of the nominal state after each input, re-propagated by fixes
         self._profiles: list[LaserProfile] = []
         self._events: list = []  # ("imu", t, ImuSample) | ("cmd", t, ThrusterCommand) | ("fix", t, (PoseFix, bypass))
@@ -294,6 +302,14 @@ class Navigator:
         J[:, IDX_TH] = -frames.quat_to_dcm(x.q_OB) @ frames.skew(c_B)  # p + C exp(dθ) c ≈ p + C c − C [c]× dθ
         return float(np.sqrt(np.linalg.eigvalsh(J @ P @ J.T)[-1]))
 
+    def _prior_T(self) -> np.ndarray:
+        """Prior covariance (6x6) of the pose ``[dp_T, dtheta_B]`` a match starts from."""
+        P = self.ekf.P
+        i6 = np.r_[np.arange(P.shape[0])[IDX_P], np.arange(P.shape[0])[IDX_TH]]
+        G = np.eye(6)
+        G[:3, :3] = self.T_TO[:3, :3]  # [dp_T, dtheta_B] = G [dp_O, dtheta_B]
+        return G @ P[np.ix_(i6, i6)] @ G.T
+
     def _close_window(self) -> None:
         """Assemble and match the scan of the window just closed; schedule its outcome."""
         profiles, self._profiles = self._profiles, []
@@ -311,11 +327,7 @@ class Navigator:
         extra: dict = {}
         acquiring = self.status() == "lost" or self._centroid_sigma(pts_B.mean(axis=0)) > self.acquire_sigma_m
         if acquiring:
-            P = self.ekf.P
-            i6 = np.r_[np.arange(P.shape[0])[IDX_P], np.arange(P.shape[0])[IDX_TH]]
-            G = np.eye(6)
-            G[:3, :3] = self.T_TO[:3, :3]  # [dp_T, dtheta_B] = G [dp_O, dtheta_B]
-            acq = acquire(self.model, pts_B, T_TB, G @ P[np.ix_(i6, i6)] @ G.T, match_kwargs=self.match_kwargs,
+            acq = acquire(self.model, pts_B, T_TB, self._prior_T(), match_kwargs=self.match_kwargs,
                           **self.acquire_kwargs)
             extra = {"acquired": True, "hypotheses": acq.n_hypotheses, "resolved": acq.resolved,
                      "candidates": len(acq.candidates)}
@@ -328,6 +340,11 @@ class Navigator:
             if not result.converged:
                 self._schedule(due, self._no_fix(t_ref, f"match: {result.reason}", pts_B.shape[0]))
                 return
+            if self.verify_sigma_m > 0.0:
+                kw = self.ekf.update_kw
+                result, extra["verify"] = verify_match(
+                    self.model, pts_B, T_TB, result, self._prior_T(), match_kwargs=self.match_kwargs,
+                    char_length_m=kw["char_length_m"], info_eig_min=kw["info_eig_min"], min_sigma_m=self.verify_sigma_m)
         fix = to_pose_fix(result, self.T_OT, t_ref)
         if self.assembly_errors:
             C_BO = frames.quat_to_dcm(x.q_OB).T

@@ -188,7 +188,8 @@ def build(cfg: ScenarioConfig) -> Setup:
                           match_kwargs={"sigma_m": n.sigma_point_mm * 1e-3, "view_origin_B": T_BS[:3, 3],
                                         "min_eig": n.match_min_eig, "min_cos_incidence": n.min_cos_incidence},
                           assembly_errors=n.fix_assembly_errors, match_latency_s=n.match_latency_s,
-                          acquire_kwargs={"pin_sigma_m": n.acquire_pin_sigma_mm * 1e-3})
+                          acquire_kwargs={"pin_sigma_m": n.acquire_pin_sigma_mm * 1e-3},
+                          verify_sigma_m=n.verify_sigma_mm * 1e-3)
 
     controller = Controller(vehicle, T_OT, dynamics.n)
     period = 1.0 / cfg.control.rate_hz

@@ -1,0 +1,97 @@
+"""Verify a tracking match against wrong local minima by matching again from other starts.
+
+A feature pulls the match only once its points overlap it: with the prior a centimetre off along
+the surface, the match can converge at the prior in a direction it reports as observed, and its
+innovation is then near zero, so no gate can see it (docs/navigation.md, sec. 3, part 4). For each
+direction the match claims and along which the prior is wide (``sigma_prior > min_sigma_m``), the
+scan is matched again from the prior's estimate moved by ``±k sigma_prior`` along that direction
+(with the prior's correlations: ``dx = ±k P u / sigma_prior``). The direction is verified when both
+converge within ``max(tol_m, 3 sigma_match)`` of the first match along it (``sigma_match`` from the
+match's own information); a direction that is not verified is removed from the fix's information,
+so the filter keeps its prior there (docs/navigation.md, sec. 4).
+
+Coordinates as in :mod:`evnav.nav.matching`: ``[dp_T, dtheta_B]``; a direction is a row
+``u = v^T D`` with ``v`` a unit eigenvector of the information scaled by
+``D = diag(1, 1, 1, L, L, L)`` (``L = char_length_m``), as in the pose update.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from evnav import frames
+from evnav.nav.matching import CHAR_LEN_M, MatchResult, match_scan
+
+
+def pose_difference(T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
+    """``[p_b - p_a, log(C_a^T C_b)]`` (6,) of two poses ``T_TB`` (4x4)."""
+    dth = frames.log_quat(frames.dcm_to_quat(T_a[:3, :3].T @ T_b[:3, :3]))
+    return np.concatenate([T_b[:3, 3] - T_a[:3, 3], dth])
+
+
+def shifted(T_TB: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """``T_TB`` perturbed by ``dx = [dp_T, dtheta_B]``: ``p + dp``, ``C exp(dtheta)``."""
+    T = T_TB.copy()
+    T[:3, 3] = T_TB[:3, 3] + dx[:3]
+    T[:3, :3] = T_TB[:3, :3] @ frames.quat_to_dcm(frames.exp_quat(dx[3:]))
+    return T
+
+
+def verify_match(model, pts_B: np.ndarray, T_prior: np.ndarray, result: MatchResult, P_T: np.ndarray, *,
+                 match_kwargs: dict | None = None, char_length_m: float = 0.5, info_eig_min: float = 100.0,
+                 min_sigma_m: float = 3e-3, k: float = 1.0, tol_m: float = 1e-3) -> tuple[MatchResult, dict]:
+    """``(result with the unverified directions removed from its information, report)``.
+
+    ``T_prior`` (4x4) the prior pose the first match started from, ``result`` that match (converged),
+    ``P_T`` (6x6) the prior covariance of ``[dp_T, dtheta_B]``; directions as in the pose update
+    (``char_length_m`` [m], ``info_eig_min`` [1/m^2]). ``report``:
+    ``checked`` and ``dropped`` (numbers of directions) and ``matches`` (extra matches run).
+    """
+    for name, v in (("char_length_m", char_length_m), ("info_eig_min", info_eig_min), ("k", k), ("tol_m", tol_m)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"verify_match {name}={v!r} must be positive")
+    if not (np.isfinite(min_sigma_m) and min_sigma_m >= 0):
+        raise ValueError(f"verify_match min_sigma_m={min_sigma_m!r} must be >= 0")
+    P_T = np.asarray(P_T, dtype=float)
+    if P_T.shape != (6, 6) or not np.isfinite(P_T).all():
+        raise ValueError(f"verify_match P_T has shape {P_T.shape} or is not finite; expected a finite 6x6 matrix")
+    d = np.array([1.0, 1.0, 1.0, char_length_m, char_length_m, char_length_m])
+    lam, V = np.linalg.eigh(0.5 * (result.info + result.info.T) / np.outer(d, d))
+    info = result.info.copy()
+    report = {"checked": 0, "dropped": 0, "matches": 0}
+    for lk, v in zip(lam, V.T):
+        if lk < info_eig_min:
+            continue
+        u = v * d
+        Pu = P_T @ u
+        sig_p = float(np.sqrt(u @ Pu))
+        if not sig_p > min_sigma_m:
+            continue
+        report["checked"] += 1
+        tol = max(tol_m, 3.0 / np.sqrt(lk))
+        agree = True
+        for sign in (1.0, -1.0):
+            alt = match_scan(model, pts_B, shifted(T_prior, sign * k * Pu / sig_p), **(match_kwargs or {}))
+            report["matches"] += 1
+            if not (alt.converged and abs(u @ pose_difference(result.T_TB, alt.T_TB)) <= tol):
+                agree = False
+                break
+        if not agree:
+            report["dropped"] += 1
+            w = v * d  # info = D info_s D: remove lambda v v^T from info_s
+            info -= lk * np.outer(w, w)
+    if report["dropped"]:
+        info = 0.5 * (info + info.T)
+        result = replace(result, info=info, eigvals=_normalised_eigvals(result, info))
+    return result, report
+
+
+def _normalised_eigvals(result: MatchResult, info: np.ndarray) -> np.ndarray:
+    """``result.eigvals`` (normalised, :class:`MatchResult`) of the information ``info`` left: the
+    normalised matrix is ``S info S`` times a constant, recovered from the match's own."""
+    s = np.array([1.0, 1.0, 1.0, 1.0 / CHAR_LEN_M, 1.0 / CHAR_LEN_M, 1.0 / CHAR_LEN_M])
+    full = np.linalg.eigvalsh(result.info * np.outer(s, s))
+    scale = result.eigvals[-1] / full[-1] if full[-1] > 0 else 0.0
+    return np.clip(scale * np.linalg.eigvalsh(info * np.outer(s, s)), 0.0, None)

@@ -1,0 +1,91 @@
+"""Match verification (evnav.nav.verify): a direction a match claims is kept only if matches from
+starts a prior σ away along it agree. Truth: simulated scans of a corrugated plate (ridges across
+the track every 20 mm): inside a quarter period the match finds the truth from any start; started a
+period off it fits the wrong ridges exactly, as a match at a feature crossing converges at a wrong
+prior, and claims the along-track position all the same."""
+
+import numpy as np
+import pytest
+
+from evnav import frames
+from evnav.nav.matching import match_scan
+from evnav.nav.verify import pose_difference, shifted, verify_match
+from evnav.target.model import TargetModel
+from test_acquire import _D, KW, _observed_error, _plate_pose, _scan, _sigma_of
+
+L = 0.5
+PERIOD, AMP = 0.02, 0.002  # [m]
+
+
+@pytest.fixture(scope="module")
+def corrugated():
+    x = np.linspace(-0.3, 0.3, 601)
+    y = np.linspace(-0.2, 0.2, 9)
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    V = np.column_stack([X.ravel(), Y.ravel(), AMP * np.sin(2 * np.pi * X.ravel() / PERIOD)])
+    i, j = np.meshgrid(np.arange(x.size - 1), np.arange(y.size - 1), indexing="ij")
+    a = (i * y.size + j).ravel()
+    F = np.vstack([np.column_stack([a, a + y.size, a + 1]), np.column_stack([a + 1, a + y.size, a + y.size + 1])])
+    return TargetModel(V, F)
+
+
+def _prior(sig_along_m):
+    """Prior of ``[dp_T, dtheta_B]``: ``sig_along_m`` along the track (x_T), 0.5 mm and 0.05 deg elsewhere."""
+    return np.diag([sig_along_m**2, 0.5e-3**2, 0.5e-3**2] + [np.radians(0.05) ** 2] * 3)
+
+
+def _claims_along_track(result, pts_B):
+    """Whether the information fixes the along-track position of the scan's centroid ``c`` (what the
+    ridges fix, x and pitch together): its change for ``z = [dp, D dtheta]`` is ``g·z``,
+    ``g = [e_x, -e_xᵀ C [c]x / D]`` (as in tests/test_acquire.py)."""
+    C, c = result.T_TB[:3, :3], pts_B.mean(axis=0)
+    g = np.concatenate([[1.0, 0.0, 0.0], -(C @ frames.skew(c))[0] / _D[3]])
+    return _sigma_of(result.info / np.outer(_D, _D), g) < 1e-3
+
+
+@pytest.fixture(scope="module")
+def scan(corrugated):
+    return _scan(corrugated, _plate_pose)
+
+
+def test_a_match_inside_its_basin_is_verified(corrugated, scan):
+    pts, T_true = scan
+    T0 = shifted(T_true, np.array([0.002, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    res = match_scan(corrugated, pts, T0, **KW)
+    assert res.converged and _claims_along_track(res, pts)
+    assert np.abs(_observed_error(res, T_true)).max() < 3e-4  # the truth in every direction it claims
+    out, rep = verify_match(corrugated, pts, T0, res, _prior(0.0035), match_kwargs=KW, char_length_m=L,
+                            min_sigma_m=2e-3)
+    assert rep["checked"] >= 1 and rep["dropped"] == 0 and rep["matches"] == 2 * rep["checked"]
+    assert out is res
+
+
+def test_a_match_a_period_off_is_not_verified(corrugated, scan):
+    pts, T_true = scan
+    T0 = shifted(T_true, np.array([PERIOD, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    res = match_scan(corrugated, pts, T0, **KW)
+    assert res.converged and _claims_along_track(res, pts)
+    assert abs(pose_difference(T_true, res.T_TB)[0] - PERIOD) < 5e-4  # the wrong ridges, a perfect fit
+    assert res.rms_m < 1e-3
+    out, rep = verify_match(corrugated, pts, T0, res, _prior(PERIOD), match_kwargs=KW, char_length_m=L)
+    assert rep["dropped"] >= 1
+    assert not _claims_along_track(out, pts)
+    assert out.info[2, 2] == pytest.approx(res.info[2, 2], rel=1e-2)  # the standoff is still measured
+    assert out.observed(KW["min_eig"]) == res.observed(KW["min_eig"]) - rep["dropped"]  # it reports what is left
+
+
+def test_a_narrow_prior_checks_nothing_and_bad_settings_are_named(corrugated, scan):
+    pts, T_true = scan
+    res = match_scan(corrugated, pts, T_true, **KW)
+    out, rep = verify_match(corrugated, pts, T_true, res, _prior(0.001), match_kwargs=KW, char_length_m=L)
+    assert rep == {"checked": 0, "dropped": 0, "matches": 0} and out is res
+    with pytest.raises(ValueError, match="char_length_m"):
+        verify_match(corrugated, pts, T_true, res, _prior(0.001), char_length_m=0.0)
+    with pytest.raises(ValueError, match="P_T"):
+        verify_match(corrugated, pts, T_true, res, np.full((6, 6), np.nan))
+
+
+def test_shifted_and_pose_difference_are_inverse():
+    T = frames.transform(frames.exp_so3(np.array([0.3, -0.2, 0.1])), np.array([1.0, 2.0, 3.0]))
+    dx = np.array([0.01, -0.02, 0.005, 0.002, -0.001, 0.003])
+    np.testing.assert_allclose(pose_difference(T, shifted(T, dx)), dx, atol=1e-12)
