@@ -54,8 +54,7 @@ class Navigator:
     deviation of the scan centroid across the surface exceeds ``acquire_sigma_m`` [m] or the
     navigator is lost. ``verify_sigma_m`` [m] > 0: a tracking match is matched again from starts a
     prior σ away along each direction it claims where the prior σ exceeds this, and keeps only the
-    directions where they agree (:func:`evnav.nav.verify.verify_match`);
-    0 verifies nothing.
+    directions where they agree (:func:`evnav.nav.verify.verify_match`); 0 verifies nothing.
     """
 
     def __init__(
@@ -78,7 +77,7 @@ class Navigator:
         buffer_s: float | None = None,
         acquire_sigma_m: float = 0.015,
         acquire_kwargs: dict | None = None,
-        verify_sigma_m: float = 0.0,
+        verify_sigma_m: float = 0.003,
     ):
         self.ekf = ekf
         if ekf.prediction == "model" and thrust_model is None:

@@ -80,8 +80,7 @@ def verify_match(model, pts_B: np.ndarray, T_prior: np.ndarray, result: MatchRes
                 break
         if not agree:
             report["dropped"] += 1
-            w = v * d  # info = D info_s D: remove lambda v v^T from info_s
-            info -= lk * np.outer(w, w)
+            info -= lk * np.outer(u, u)  # info = D info_s D: lambda v v^T out of info_s
     if report["dropped"]:
         info = 0.5 * (info + info.T)
         result = replace(result, info=info, eigvals=_normalised_eigvals(result, info))
