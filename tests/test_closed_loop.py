@@ -13,7 +13,7 @@ def _within_3sigma(err, sigma, after_s, t):
     return np.mean(np.abs(err[keep]) <= 3.0 * sigma[keep], axis=0)
 
 
-def _check_common(r, duration_s, inside_3sigma=0.95):
+def _check_common(r, duration_s, inside_3sigma=0.95, pos_inside=None):
     s, log = r.summary, r.log
     c = s["control"]
     assert 0.4 <= c["standoff_min_m"] and c["standoff_max_m"] <= 0.9
@@ -26,7 +26,8 @@ def _check_common(r, duration_s, inside_3sigma=0.95):
     # the first crossings; it enters the NEES bound below)
     for err, sig in (("pos_err_O", "sigma_pos_O"), ("att_err_B", "sigma_att_B")):
         frac = _within_3sigma(e[err], e[sig], 10.0, e["t"])
-        assert np.all(frac >= inside_3sigma), (err, frac)
+        need = pos_inside if (err == "pos_err_O" and pos_inside is not None) else inside_3sigma
+        assert np.all(frac >= need), (err, frac)
     assert s["nav"]["nees_mean"] < 2.0 * 15
     return s
 
@@ -34,10 +35,10 @@ def _check_common(r, duration_s, inside_3sigma=0.95):
 @pytest.mark.slow
 def test_default_mission_short():
     r = run(parse_config({"duration_s": 60, "seed": 2}), write=False)
-    # an acquisition at a feature crossing can keep a wrong along-track prior for a few seconds: here
-    # at t = 47 s, 28 mm off at 2.9 sigma, until the verified fix of the crossing at t = 53 s
-    # (docs/navigation.md, sec. 4); 90 % inside 3 sigma still fails a filter that has lost consistency
-    s = _check_common(r, 60, inside_3sigma=0.90)
+    # an acquisition at a feature crossing can keep a wrong along-track prior for a while: here from
+    # t = 47 s, 29 mm off at 2.9 sigma, until the verified fix of the crossing at t = 53 s takes half
+    # of it back (docs/navigation.md, sec. 6; open in issue 4): along the track (z) 90 % inside 3 sigma
+    s = _check_common(r, 60, pos_inside=[0.95, 0.95, 0.90])
     nav = s["nav"]
     assert nav["fixes_accepted"] >= 50
     # the normal direction is observed by every fix: millimetres there, whatever the lateral error
