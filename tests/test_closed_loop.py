@@ -41,6 +41,7 @@ def test_default_mission_short():
     s = _check_common(r, 60, pos_inside=[0.95, 0.95, 0.90])
     nav = s["nav"]
     assert nav["fixes_accepted"] >= 50
+    assert 0 < nav["fix_directions_dropped"] < nav["fix_directions_verified"]  # crossings checked, some removed
     # the normal direction is observed by every fix: millimetres there, whatever the lateral error
     e = r.log["err"]
     assert np.sqrt(np.mean(e["pos_err_O"][e["t"] > 10, 0] ** 2)) < 0.005

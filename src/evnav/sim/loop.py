@@ -182,9 +182,10 @@ def _profiles(s: Setup, pending) -> list:
 
 def _record_fix(rec: Recorder, report) -> None:
     ex = report.extra
-    info, dx = ex.get("info"), ex.get("dx")
+    info, dx, ver = ex.get("info"), ex.get("dx"), ex.get("verify", {})
     rec.add("fix", report.t, accepted=report.accepted, nis=report.nis, dof=report.dof, n_points=report.n_points,
             observed=report.observed, rms_m=float(ex.get("rms_m", math.nan)), reason=report.reason,
+            verify_checked=int(ver.get("checked", 0)), verify_dropped=int(ver.get("dropped", 0)),
             info=_NO_INFO if info is None else np.asarray(info, dtype=float),
             dx=_NO_DX if dx is None else np.asarray(dx, dtype=float)[:N_ERR])
 

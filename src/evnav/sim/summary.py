@@ -54,6 +54,9 @@ def summarize(log: dict, *, duration_s: float, seed: int, wall_time_s: float, se
         "fixes_accepted": int(accepted.sum()),
         "fixes_rejected": int(np.sum(~accepted & with_data)),
         "fixes_without_data": int(np.sum(~with_data)),
+        # directions of tracking matches checked by the verification, and those it removed (nav/verify.py)
+        "fix_directions_verified": int(np.sum(fix["verify_checked"])) if "verify_checked" in fix else 0,
+        "fix_directions_dropped": int(np.sum(fix["verify_dropped"])) if "verify_dropped" in fix else 0,
         "nees_mean": float(np.mean(nees)) if nees.size else float("nan"),
         "nees_dof": N_ERR,
         "nis_mean_per_dof": float(np.sum(nis) / np.sum(dof)) if dof.size and dof.sum() else float("nan"),
