@@ -240,21 +240,23 @@ def _dilate(height: np.ndarray, rho: np.ndarray, ds: float) -> np.ndarray:
 
 
 def plan_pass(model: TargetModel, start_T=None, heading_T=None, *, length_m: float, standoff_m: float = 0.6,
-              speed_mps: float = 0.03, spacing_m: float = 0.01, smooth_m: float = 0.5, up_T=None) -> InspectionPath:
+              speed_mps: float = 0.03, spacing_m: float = 0.01, smooth_m: float = 0.5, up_T=None,
+              reach_m: float | None = None, extend_m: float = 0.0) -> InspectionPath:
     """Straight inspection pass of ``length_m`` [m] at ``standoff_m`` [m] over ``model``.
 
     ``start_T`` [m] and ``heading_T`` define the guide line (only its position across track
     matters: heights come from the surface); ``up_T`` the side it is flown over. Defaults: the
     model's longest principal axis (sign: its largest component positive), the side facing
     +x_T, and a pass centred on the model's extent along the heading. ``spacing_m`` [m] is the
-    sample spacing, ``smooth_m`` [m] the feature-smoothing scale (0: none). Raises
-    ``ValueError`` if a guide ray misses the surface. See the module docstring for the method.
+    sample spacing, ``smooth_m`` [m] the feature-smoothing scale (0: none); ``reach_m``, ``extend_m``
+    as in :func:`surface_curve`. Raises ``ValueError`` if a guide ray misses the surface. See the
+    module docstring for the method.
     """
     speed = _positive("speed_mps", speed_mps)
     if speed > MAX_SPEED_MPS:
         raise ValueError(f"speed_mps = {speed} exceeds the vehicle limit {MAX_SPEED_MPS} m/s")
     curve = surface_curve(model, start_T, heading_T, up_T, length_m=length_m, standoff_m=standoff_m,
-                          spacing_m=spacing_m, smooth_m=smooth_m)
+                          spacing_m=spacing_m, smooth_m=smooth_m, reach_m=reach_m, extend_m=extend_m)
     return InspectionPath(*curve, speed, float(standoff_m))
 
 

@@ -39,7 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from evnav.frames import exp_so3, log_so3
-from evnav.control.guidance import MAX_SPEED_MPS, STANDOFF_RANGE_M, InspectionPath, surface_curve, unit_rows
+from evnav.control.guidance import STANDOFF_RANGE_M, plan_pass, unit_rows
 from evnav.target.model import TargetModel
 
 ACCEL_MAX_MPS2 = 2.0e-3  # 45 % of the controller's 4.4e-3 m/s² per axis: the rest is for feedback
@@ -281,15 +281,12 @@ def plan_legs(model: TargetModel, legs, *, spacing_m: float = 0.01, accel_max_mp
     curves = []
     for i, g in enumerate(legs):
         a, b = np.asarray(g.start_T, dtype=float), np.asarray(g.end_T, dtype=float)
-        if not 0.0 < g.speed_mps <= MAX_SPEED_MPS:
-            raise ValueError(f"leg {i}: speed_mps = {g.speed_mps} outside (0, {MAX_SPEED_MPS}] m/s")
         try:
-            s, p, n, surf = surface_curve(model, a, b - a, g.up_T, length_m=float(np.linalg.norm(b - a)),
-                                          standoff_m=g.standoff_m, spacing_m=spacing_m, smooth_m=g.smooth_m,
-                                          reach_m=g.reach_m, extend_m=g.extend_m)
+            curves.append(plan_pass(model, a, b - a, up_T=g.up_T, length_m=float(np.linalg.norm(b - a)),
+                                    standoff_m=g.standoff_m, speed_mps=g.speed_mps, spacing_m=spacing_m,
+                                    smooth_m=g.smooth_m, reach_m=g.reach_m, extend_m=g.extend_m))
         except ValueError as e:
             raise ValueError(f"leg {i}: {e}") from None
-        curves.append(InspectionPath(s, p, n, surf, g.speed_mps, g.standoff_m))
     # index range [lo, hi] of each leg's samples kept between its blends
     lo = [0] * len(legs)
     hi = [len(c.s_m) - 1 for c in curves]
