@@ -101,6 +101,16 @@ def _pose_H(U_t: np.ndarray, n: int = N_ERR, sens: np.ndarray | None = None) -> 
     return H
 
 
+def scaled_directions(info: np.ndarray, char_length_m: float):
+    """``(d, lam, V)``: the fix information of ``[dp_O, dtheta_B]`` scaled to ``[dp, L dtheta]``
+    (``d = [1, 1, 1, L, L, L]``, ``L = char_length_m`` [m]) and its eigenvalues (ascending) [1/m^2]
+    and unit eigenvectors; a direction ``v`` measures ``(v d) · [dp, dtheta]`` [m]."""
+    d = np.array([1.0, 1.0, 1.0, char_length_m, char_length_m, char_length_m])
+    info_s = info / np.outer(d, d)
+    lam, V = np.linalg.eigh(0.5 * (info_s + info_s.T))
+    return d, lam, V
+
+
 def _check_pose(p_fix, q_fix):
     p_fix = np.asarray(p_fix, dtype=float)
     q_fix = np.asarray(q_fix, dtype=float)
@@ -158,9 +168,7 @@ def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_ei
         raise ValueError(f"pose fix info has shape {info.shape} or is not finite; expected a finite 6x6 matrix")
     if not (char_length_m > 0.0 and info_eig_min > 0.0):
         raise ValueError(f"char_length_m={char_length_m!r} and info_eig_min={info_eig_min!r} must be positive")
-    d = np.array([1.0, 1.0, 1.0, char_length_m, char_length_m, char_length_m])
-    info_s = info / np.outer(d, d)
-    lam, V = np.linalg.eigh(0.5 * (info_s + info_s.T))
+    d, lam, V = scaled_directions(info, char_length_m)
     keep = lam >= info_eig_min
     k = int(keep.sum())
     base = {"info_eigs": lam, "observed_dirs": V[:, keep].T}

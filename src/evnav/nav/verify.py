@@ -12,7 +12,8 @@ so the filter keeps its prior there (docs/navigation.md, sec. 4).
 
 Coordinates as in :mod:`evnav.nav.matching`: ``[dp_T, dtheta_B]``; a direction is a row
 ``u = v^T D`` with ``v`` a unit eigenvector of the information scaled by
-``D = diag(1, 1, 1, L, L, L)`` (``L = char_length_m``), as in the pose update.
+``D = diag(1, 1, 1, L, L, L)`` (``L = char_length_m``): :func:`evnav.nav.updates.scaled_directions`,
+the directions of the pose update.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 
 from evnav import frames
 from evnav.nav.matching import CHAR_LEN_M, MatchResult, match_scan
+from evnav.nav.updates import scaled_directions
 
 
 def pose_difference(T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
@@ -57,8 +59,7 @@ def verify_match(model, pts_B: np.ndarray, T_prior: np.ndarray, result: MatchRes
     P_T = np.asarray(P_T, dtype=float)
     if P_T.shape != (6, 6) or not np.isfinite(P_T).all():
         raise ValueError(f"verify_match P_T has shape {P_T.shape} or is not finite; expected a finite 6x6 matrix")
-    d = np.array([1.0, 1.0, 1.0, char_length_m, char_length_m, char_length_m])
-    lam, V = np.linalg.eigh(0.5 * (result.info + result.info.T) / np.outer(d, d))
+    d, lam, V = scaled_directions(result.info, char_length_m)
     info = result.info.copy()
     report = {"checked": 0, "dropped": 0, "matches": 0}
     for lk, v in zip(lam, V.T):
