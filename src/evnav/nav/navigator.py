@@ -293,13 +293,12 @@ class Navigator:
                 return interpolate_pose(t, h[i - 1], h[i])
         return h[-1][1], h[-1][2]
 
-    def _centroid_sigma(self, c_B: np.ndarray) -> float:
-        """Prior standard deviation [m] of the scan centroid ``c_B`` (B), largest direction."""
-        P, x = self.ekf.P, self.ekf.x
-        J = np.zeros((3, P.shape[0]))
-        J[:, IDX_P] = np.eye(3)
-        J[:, IDX_TH] = -frames.quat_to_dcm(x.q_OB) @ frames.skew(c_B)  # p + C exp(dθ) c ≈ p + C c − C [c]× dθ
-        return float(np.sqrt(np.linalg.eigvalsh(J @ P @ J.T)[-1]))
+    @staticmethod
+    def _centroid_sigma(P_T: np.ndarray, T_TB: np.ndarray, c_B: np.ndarray) -> float:
+        """Prior standard deviation [m] of the scan centroid ``c_B`` (B), largest direction, from the
+        pose prior ``P_T`` (:meth:`_prior_T`) at ``T_TB``."""
+        J = np.hstack([np.eye(3), -T_TB[:3, :3] @ frames.skew(c_B)])  # p + C exp(dθ) c ≈ p + C c − C [c]× dθ
+        return float(np.sqrt(np.linalg.eigvalsh(J @ P_T @ J.T)[-1]))
 
     def _prior_T(self) -> np.ndarray:
         """Prior covariance (6x6) of the pose ``[dp_T, dtheta_B]`` a match starts from."""
@@ -323,10 +322,12 @@ class Navigator:
         pts_B, _, t_pts = assemble_scan(profiles, poses, t_ref, x.p_O, x.q_OB, self.T_BS,
                                         max_points=self.max_scan_points, with_times=True)
         T_TB = self.T_TO @ frames.transform(frames.quat_to_dcm(x.q_OB), x.p_O)
+        P_T = self._prior_T()
         extra: dict = {}
-        acquiring = self.status() == "lost" or self._centroid_sigma(pts_B.mean(axis=0)) > self.acquire_sigma_m
+        acquiring = (self.status() == "lost"
+                     or self._centroid_sigma(P_T, T_TB, pts_B.mean(axis=0)) > self.acquire_sigma_m)
         if acquiring:
-            acq = acquire(self.model, pts_B, T_TB, self._prior_T(), match_kwargs=self.match_kwargs,
+            acq = acquire(self.model, pts_B, T_TB, P_T, match_kwargs=self.match_kwargs,
                           **self.acquire_kwargs)
             extra = {"acquired": True, "hypotheses": acq.n_hypotheses, "resolved": acq.resolved,
                      "candidates": len(acq.candidates)}
@@ -342,7 +343,7 @@ class Navigator:
             if self.verify_sigma_m > 0.0:
                 kw = self.ekf.update_kw
                 result, extra["verify"] = verify_match(
-                    self.model, pts_B, T_TB, result, self._prior_T(), match_kwargs=self.match_kwargs,
+                    self.model, pts_B, T_TB, result, P_T, match_kwargs=self.match_kwargs,
                     char_length_m=kw["char_length_m"], info_eig_min=kw["info_eig_min"], min_sigma_m=self.verify_sigma_m)
         fix = to_pose_fix(result, self.T_OT, t_ref)
         if self.assembly_errors:
