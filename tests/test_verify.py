@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from evnav import frames
-from evnav.nav.matching import match_scan
-from evnav.nav.verify import pose_difference, shifted, verify_match
+from evnav.nav.matching import match_scan, pose_difference, shifted
+from evnav.nav.verify import verify_match
 from evnav.target.model import TargetModel
 from test_acquire import _D, KW, _observed_error, _plate_pose, _scan, _sigma_of
 

@@ -36,7 +36,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from evnav import frames
-from evnav.nav.matching import CHAR_LEN_M, MatchResult, match_scan
+from evnav.nav.matching import CHAR_LEN_M, MatchResult, match_scan, pose_difference, shifted
 
 _D = np.array([1.0, 1.0, 1.0, CHAR_LEN_M, CHAR_LEN_M, CHAR_LEN_M])
 
@@ -123,17 +123,6 @@ def _median_finite(d: np.ndarray) -> np.ndarray:
     return out
 
 
-def _apply_z(T: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``T ⊕ z``: ``p + dp``, ``C exp(dtheta)`` with ``[dp, dtheta] = z / D``."""
-    x = z / _D
-    return frames.transform(T[:3, :3] @ frames.exp_so3(x[3:]), T[:3, 3] + x[:3])
-
-
-def _z_between(T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
-    """``z`` with ``T_b = T_a ⊕ z``."""
-    return _D * np.concatenate([T_b[:3, 3] - T_a[:3, 3], frames.log_so3(T_a[:3, :3].T @ T_b[:3, :3])])
-
-
 def _observed(info: np.ndarray, rel: float = 1e-9) -> np.ndarray:
     """Orthonormal basis (z coordinates) of the directions ``info`` constrains."""
     lam, V = np.linalg.eigh(info / np.outer(_D, _D))
@@ -159,7 +148,7 @@ def _slide(result: MatchResult, cov_z: np.ndarray, c_B: np.ndarray):
 def _scores(model, pts_B, T: np.ndarray, B: np.ndarray, s: np.ndarray, o_B, tau_m: float):
     """Scores of the poses ``T ⊕ B s_k`` (each set back onto the surface along its look axis first:
     the linear slide leaves a cylinder by s²/2R) and those poses."""
-    poses = [_apply_z(T, B @ x) for x in s]
+    poses = [shifted(T, B @ x / _D) for x in s]
     d = sight_offsets(model, pts_B, poses, o_B)
     shift = _median_finite(d)
     for P, dz in zip(poses, shift):
@@ -283,14 +272,14 @@ def acquire(model, pts_B, T_TB0, cov_T, *, match_kwargs: dict | None = None, n_s
     U = _observed(info)
     distinct = [best]
     for c in cands[1:]:
-        if all(np.linalg.norm(U.T @ _z_between(o.result.T_TB, c.result.T_TB)) > same_m for o in distinct):
+        if all(np.linalg.norm(U.T @ (_D * pose_difference(o.result.T_TB, c.result.T_TB))) > same_m for o in distinct):
             distinct.append(c)
     if best.share < min_share:
         return Acquisition(None, tuple(distinct), 0, n_hyp, f"best guess fits {best.share:.0%} of the points "
                            f"within {tau_m * 1e3:.1f} mm (< {min_share:.0%})")
     rivals = [c for c in distinct[1:] if c.score < best.score + margin]
     if rivals:
-        A = np.column_stack([U @ (U.T @ _z_between(best.result.T_TB, c.result.T_TB)) for c in rivals])
+        A = np.column_stack([U @ (U.T @ (_D * pose_difference(best.result.T_TB, c.result.T_TB))) for c in rivals])
         Q, sv, _ = np.linalg.svd(A, full_matrices=False)
         info = _marginalise(info, Q[:, sv > same_m])
     resolved = _observed(info).shape[1] if np.abs(info).max() > 0 else 0

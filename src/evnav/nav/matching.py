@@ -82,6 +82,16 @@ def huber_weights(r: np.ndarray, huber_m: float) -> np.ndarray:
     return np.where(a <= huber_m, 1.0, huber_m / np.maximum(a, huber_m))
 
 
+def shifted(T_TB: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """``T_TB`` perturbed by ``dx = [dp_T, dtheta_B]`` (6,) as in this module: ``p + dp``, ``C exp(dtheta)``."""
+    return frames.transform(T_TB[:3, :3] @ frames.exp_so3(dx[3:]), T_TB[:3, 3] + dx[:3])
+
+
+def pose_difference(T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
+    """``dx`` (6,) with ``T_b = shifted(T_a, dx)``: ``[p_b - p_a, log(C_a^T C_b)]``."""
+    return np.concatenate([T_b[:3, 3] - T_a[:3, 3], frames.log_so3(T_a[:3, :3].T @ T_b[:3, :3])])
+
+
 def _check_inputs(pts_B, T_TB0, weights):
     pts = np.asarray(pts_B, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3:

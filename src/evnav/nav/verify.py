@@ -22,23 +22,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from evnav import frames
-from evnav.nav.matching import CHAR_LEN_M, MatchResult, match_scan
+from evnav.nav.matching import CHAR_LEN_M, MatchResult, match_scan, pose_difference, shifted
 from evnav.nav.updates import scaled_directions
-
-
-def pose_difference(T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
-    """``[p_b - p_a, log(C_a^T C_b)]`` (6,) of two poses ``T_TB`` (4x4)."""
-    dth = frames.log_quat(frames.dcm_to_quat(T_a[:3, :3].T @ T_b[:3, :3]))
-    return np.concatenate([T_b[:3, 3] - T_a[:3, 3], dth])
-
-
-def shifted(T_TB: np.ndarray, dx: np.ndarray) -> np.ndarray:
-    """``T_TB`` perturbed by ``dx = [dp_T, dtheta_B]``: ``p + dp``, ``C exp(dtheta)``."""
-    T = T_TB.copy()
-    T[:3, 3] = T_TB[:3, 3] + dx[:3]
-    T[:3, :3] = T_TB[:3, :3] @ frames.quat_to_dcm(frames.exp_quat(dx[3:]))
-    return T
 
 
 def verify_match(model, pts_B: np.ndarray, T_prior: np.ndarray, result: MatchResult, P_T: np.ndarray, *,
