@@ -13,7 +13,7 @@ from evnav.messages import IDX_BA, IDX_P, IDX_TH, N_ERR, ImuSample, PoseFix
 from evnav.nav.eskf import ErrorStateEKF, ProcessNoise, error_transition
 from evnav.nav.strapdown import NominalState, attitude_step
 from evnav.sim.crb import (bound_from_file, bound_from_log, body_increment, commanded_force, compare,
-                           interpolate_attitude, interpolate_position, posterior_crb, sigma_at)
+                           interpolate_attitude, interpolate_position, posterior_crb, sigma_at, thruster_forces)
 
 N = 1.13e-3  # [rad/s] mean motion at 400 km
 NOISE = ProcessNoise(sigma_g=1e-4, sigma_a=1e-3, sigma_bg=1e-5, sigma_ba=1e-4)
@@ -128,6 +128,49 @@ def test_model_prediction_equals_the_filter_recursion_along_its_nominal(fix_erro
     assert b.n_fixes == len(fix_t) == 12
     if fix_error is not None:  # the fix error is what limits the pose: the bound sits near its sigma
         assert np.all(b.sigma_pos_O[-1] > 0.5 * fix_error[0])
+
+
+def test_thrust_scale_states_equal_the_filter_recursion_along_its_nominal():
+    """As above with the filter's thrust-scale states (docs/conventions.md, sec. 11): random thrusters of
+    a 12-thruster layout fire for part of some periods; the filter gets each thruster's force, the bound
+    each period's per-thruster mean, and both carry the same states."""
+    rng = np.random.default_rng(12)
+    dt, per, n_per, n_thr, sig_s = 0.01, 10, 120, 12, 0.02
+    P0 = np.diag([4e-4] * 3 + [1e-6] * 3 + [7.6e-5] * 3 + [6e-8] * 3 + [1.5e-12] * 3)
+    noise = ProcessNoise(sigma_g=2.9e-5, sigma_a=5e-4, sigma_bg=5e-7, sigma_ba=2.5e-5, q_acc=1e-7)
+    x0 = NominalState.from_arrays(0.0, [0.6, 0.1, 0.0], [0.0, 0.0, 0.03], frames.exp_quat(np.array([0.1, 0.5, -0.2])))
+    ekf = ErrorStateEKF(x0, P0, N, noise, prediction="model", floor_pos_m=0.0, floor_att_rad=0.0,
+                        info_eig_min=1e-6, n_thrusters=n_thr, thrust_scale_sigma=sig_s)
+    dirs = rng.standard_normal((n_thr, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    omega = np.array([0.01, -0.03, 0.02])
+    q_b, on_s, fix_t, fix_info = [ekf.x.q_OB], [], [], []
+    for k in range(n_per):
+        fire = rng.random(n_thr) < 0.3 if k % 2 == 0 else np.zeros(n_thr, bool)
+        on = rng.integers(1, per + 1, n_thr) * fire  # samples on, from the period's start
+        for j in range(per):
+            F = dirs.T * (4.4e-3 * (j < on))
+            i = k * per + j + 1
+            ekf.predict(ImuSample(i * dt, dt, omega, F.sum(axis=1)), f_thr_B=F)
+        on_s.append(on * dt)
+        if k % 10 == 9:
+            Lam = _spd(rng, 6, [1e7, 1e5, 1e5, 1e4, 1e3, 1e3])
+            x = ekf.x
+            assert ekf.update_pose(PoseFix(x.t, x.p_O, x.q_OB, Lam, 1000, 1e-4, True)).accepted
+            fix_t.append(x.t)
+            fix_info.append(Lam)
+        assert ekf.update_accel()["nis"] < 1e-30
+        q_b.append(ekf.x.q_OB)
+    t = np.arange(n_per + 1) * per * dt
+    args = (np.array(on_s), dirs, 4.4e-3, np.ones(n_per), per * dt)  # 4.4 mN on 1 kg
+    f_mean, f_sq = commanded_force(*args)
+    f_thr = thruster_forces(*args)
+    np.testing.assert_allclose(f_thr.sum(axis=2), f_mean, rtol=1e-12, atol=1e-18)
+    b = posterior_crb(t, np.array(q_b), f_mean, f_sq, fix_t, fix_info, P0, noise, N, "model",
+                      thrust_scale_sigma=sig_s, f_thr_B=f_thr)
+    np.testing.assert_allclose(b.P_diag[-1], np.diag(ekf.P), rtol=1e-7)
+    without = posterior_crb(t, np.array(q_b), f_mean, f_sq, fix_t, fix_info, P0, noise, N, "model")
+    assert np.all(b.P_diag[-1][0:6] > without.P_diag[-1][0:6])  # the scale errors move the vehicle
 
 
 def _still(K, T, fix_error, noise, n, prediction, lam, P0):
@@ -258,9 +301,9 @@ def test_commanded_force_matches_fine_sampling():
     f, f_sq = commanded_force(on, dirs, 0.0445, mass, 0.1)
     ts = (np.arange(100000) + 0.5) * 1e-6  # midpoint rule on 1 us
     for k in range(4):
-        fk = ((ts[:, None] < on[k]) * 0.0445) @ dirs / mass[k]
-        np.testing.assert_allclose(f[k], fk.mean(axis=0), rtol=1e-4, atol=1e-9)
-        np.testing.assert_allclose(f_sq[k], np.mean(np.sum(fk**2, axis=1)), rtol=1e-4)
+        fi = (ts[:, None] < on[k]) * (0.0445 / mass[k])  # each thruster's specific force [m/s^2] over time
+        np.testing.assert_allclose(f[k], (fi @ dirs).mean(axis=0), rtol=1e-4, atol=1e-9)
+        np.testing.assert_allclose(f_sq[k], np.mean(np.sum(fi**2, axis=1)), rtol=1e-4)  # sum over thrusters
 
 
 def test_body_increment_inverts_the_attitude_step():

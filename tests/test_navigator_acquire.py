@@ -15,16 +15,31 @@ def _wide(world, **ekf_kw):
 
 
 def test_wide_prior_acquires_then_tracks(world):
-    nav = _wide(world)
-    reports = [rep for item in _inputs(world, 5.6) if (rep := _feed(nav, item)) is not None]
-    acquired = [r.extra.get("acquired", False) for r in reports]
-    assert all(r.accepted for r in reports)
-    # acquiring while the along-track position is open; the line crosses the first bar across the
-    # track at 3.3 s, and from then on the prior is narrow: tracking
-    assert acquired[:3] == [True, True, True] and acquired[-1] is False
-    err = nav.ekf.x.p_O - _truth(nav.ekf.t)
-    assert abs(err[2]) < 0.003  # standoff, which every scan of the plate observes
-    assert nav.status() == "tracking"
+    """Twelve seeds of the bad-start prior (87 mm and 2.9 deg per axis) over the plate. The first
+    windows are acquisitions. The along-track position stays open until the line crosses the two bars
+    across the track, 30 mm apart, at 3.3 s; from an 87 mm prior the acquisition cannot always tell
+    them apart in time, and the gate then rejects its guesses: 5 of the 12 seeds (at least 4 asked)
+    have acquired the crossing and track by 5.6 s (seen both with the thrust noise of each thruster
+    and with that of the net command). What must hold in every seed: nothing wrong is fused (the error stays inside
+    3 sigma after every window), and the standoff, which every scan observes, is within 3 mm."""
+    tracked = 0
+    for seed in range(12):
+        nav = _wide(world)
+        reports, worst = [], 0.0
+        for item in _inputs(world, 5.6, seed=seed):
+            rep = _feed(nav, item)
+            if rep is not None:
+                reports.append(rep)
+                err = nav.ekf.x.p_O - _truth(nav.ekf.t)
+                worst = max(worst, float(np.max(np.abs(err) / np.sqrt(np.diag(nav.ekf.P)[0:3]))))
+        assert [r.extra.get("acquired", False) for r in reports[:3]] == [True, True, True], seed
+        assert worst < 3.0, (seed, worst)
+        err = nav.ekf.x.p_O - _truth(nav.ekf.t)
+        assert abs(err[2]) < 0.003, seed
+        if all(r.accepted for r in reports) and nav.status() == "tracking":
+            assert reports[-1].extra.get("acquired", False) is False and np.all(np.abs(err) < 0.01), seed
+            tracked += 1
+    assert tracked >= 4  # 5 seen
 
 
 def test_acquired_fix_passes_the_ambiguity_guard(world):

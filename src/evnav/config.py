@@ -79,7 +79,13 @@ class NavConfig(_Model):
     prediction: Literal["model", "imu"] = Field(
         "model", description="drive eq. 5 by the commanded thrust (accelerometers measured) or by the accelerometers"
     )
-    thrust_error_pct: float = Field(3.0, ge=0.0, le=50.0, description="1-sigma impulse error the filter assumes")
+    thrust_error_pct: float = Field(
+        1.5, ge=0.0, le=50.0, description="1-sigma pulse-to-pulse impulse error per thruster the filter assumes"
+    )
+    thrust_scale_pct: float = Field(
+        2.0, ge=0.0, le=50.0,
+        description="1-sigma fixed thrust error per thruster that the filter estimates (model prediction; 0: none)",
+    )
     max_prior_sigma_mm: float = Field(100.0, gt=0.0, le=10000.0, description="do not fuse directions wider than this")
     scan_window_s: float = Field(1.0, gt=0.05, le=10.0)
     max_scan_points: int = Field(1000, ge=100, le=200000)

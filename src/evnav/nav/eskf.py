@@ -57,6 +57,11 @@ class ErrorStateEKF:
     process (six states), 2 a smooth second-order one with the rates ``b'`` per metre (twelve states,
     ``[b; b']``); a fix measures ``pose + b`` (Bryson and Henrikson 1968; Bar-Shalom et al. 2001,
     sec. 8.3). ``P`` is the 15x15 marginal either way.
+
+    ``n_thrusters`` and ``thrust_scale_sigma`` > 0 ("model" only) add one state per thruster after
+    them: its thrust-scale error ``s_j`` (true thrust = nominal (1 + s_j)), a random constant of that
+    1σ, estimated from the accelerometers and the fixes when :meth:`predict` gets each thruster's
+    force (docs/conventions.md, sec. 11; :attr:`thrust_scale`, :attr:`P_thrust_scale`).
     """
 
     def __init__(self, nominal: sd.NominalState, P0: np.ndarray, n: float, noise: ProcessNoise, *,
@@ -64,7 +69,8 @@ class ErrorStateEKF:
                  floor_pos_m: float = 1e-3, floor_att_rad: float = 1e-3, info_eig_min: float = 100.0,
                  char_length_m: float = 0.5, max_prior_sigma_m: float = np.inf, fix_error_pos_m: float = 0.0,
                  fix_error_att_rad: float = 0.0, fix_error_length_m: float = 0.5, fix_error_order: int = 1,
-                 info_scale: float = 1.0, prior_frac: float = 0.0):
+                 info_scale: float = 1.0, prior_frac: float = 0.0, n_thrusters: int = 0,
+                 thrust_scale_sigma: float = 0.0):
         P0 = np.array(P0, dtype=float)
         if P0.shape != (N_ERR, N_ERR) or not np.all(np.isfinite(P0)):
             raise ValueError(f"initial covariance P0 has shape {P0.shape} or is not finite; expected 15x15")
@@ -78,18 +84,28 @@ class ErrorStateEKF:
             raise ValueError(f"fix_error_length_m={fix_error_length_m!r} must be positive")
         if fix_error_order not in (1, 2):
             raise ValueError(f"fix_error_order={fix_error_order!r} must be 1 or 2")
+        if not (math.isfinite(thrust_scale_sigma) and thrust_scale_sigma >= 0.0):
+            raise ValueError(f"thrust_scale_sigma={thrust_scale_sigma!r} must be finite and non-negative")
+        if int(n_thrusters) != n_thrusters or n_thrusters < 0:
+            raise ValueError(f"n_thrusters={n_thrusters!r} must be a non-negative integer")
+        if thrust_scale_sigma > 0.0 and (n_thrusters == 0 or prediction != "model"):
+            raise ValueError("thrust-scale states need n_thrusters > 0 and prediction='model'")
         self.x = nominal
         self._fix_var = np.array([fix_error_pos_m**2] * 3 + [fix_error_att_rad**2] * 3)
         self._fix_length = float(fix_error_length_m)
         self._fix_order = int(fix_error_order)
         nb = 6 * self._fix_order if self._fix_var.any() else 0
-        self._nx = N_ERR + nb
-        self._B = slice(N_ERR, self._nx)  # all fix-error states (IDX_FIX, the errors a fix measures, first)
+        ns = int(n_thrusters) if thrust_scale_sigma > 0.0 else 0
+        self._nx = N_ERR + nb + ns
+        self._B = slice(N_ERR, N_ERR + nb)  # all fix-error states (IDX_FIX, the errors a fix measures, first)
+        self._S = slice(N_ERR + nb, self._nx)  # thrust-scale errors, one per thruster
         self._P = np.zeros((self._nx, self._nx))
         self._P[:N_ERR, :N_ERR] = 0.5 * (P0 + P0.T)
         if nb:
             self._P[self._B, self._B] = fix_error_prior(self._fix_var, self._fix_length, self._fix_order)
+        self._P[self._S, self._S] = thrust_scale_sigma**2 * np.eye(ns)
         self._b = np.zeros(nb)  # estimate of the fix-error states
+        self._s = np.zeros(ns)  # estimate of the thrust-scale errors
         self.n = float(n)
         self.noise = noise
         self.cov_every = int(cov_every)
@@ -100,8 +116,9 @@ class ErrorStateEKF:
         self._last_omega_m = np.zeros(3)
         self._start = nominal  # state at the start of the pending covariance block
         self._pending = 0
-        # block sums: omega_m dt (3), driving force dt (3: f_m or f_cmd), |f_cmd|^2 dt
+        # block sums: omega_m dt (3), driving force dt (3: f_m or f_cmd), |f_cmd|^2 dt; per thruster f dt
         self._sum = [0.0] * 7
+        self._sum_thr = np.zeros((3, self._s.size))
         self._prediction = prediction
         self._model = prediction == "model"
         self._reset_accel_block()
@@ -135,6 +152,18 @@ class ErrorStateEKF:
         return self._P[IDX_FIX, IDX_FIX].copy() if self._b.size else np.zeros((6, 6))
 
     @property
+    def thrust_scale(self) -> np.ndarray:
+        """Estimate of each thruster's thrust-scale error ``s`` (true thrust = nominal (1 + s)); empty
+        without the thrust-scale states."""
+        return self._s.copy()
+
+    @property
+    def P_thrust_scale(self) -> np.ndarray:
+        """Covariance of :attr:`thrust_scale` (NxN; 0x0 without the states)."""
+        self._flush()
+        return self._P[self._S, self._S].copy()
+
+    @property
     def prediction(self) -> str:
         """``"imu"`` or ``"model"`` (see the class docstring)."""
         return self._prediction
@@ -157,24 +186,45 @@ class ErrorStateEKF:
     def _reset_accel_block(self) -> None:
         self._acc_t0 = self.x.t
         self._acc = [0.0] * 7  # sums over the accelerometer block: f_m dt (3), f_cmd dt (3), |f_cmd|^2 dt
+        self._acc_thr = np.zeros((3, self._s.size))  # per-thruster commanded specific force dt
         self._cxs = None  # E[dx s_B^T] (nx3), s_B the sensed acceleration error integrated over the block
 
-    def predict(self, imu: ImuSample, f_cmd_B=None) -> None:
+    def predict(self, imu: ImuSample, f_cmd_B=None, f_thr_B=None) -> None:
         """Propagate the nominal state with one IMU sample (eq. 5-6) and, per block, ``P`` (eq. 10).
 
         ``f_cmd_B`` [m/s^2] (3,): mean commanded specific force over the sample interval in B (thruster
         on-times x nominal thrust directions / estimated mass), zero if None; used by the "model"
-        prediction only (ignored by "imu").
+        prediction only (ignored by "imu"). Instead of it, ``f_thr_B`` (3, N): each thruster's share
+        (:meth:`ThrustModel.thruster_specific_forces`); the prediction then uses
+        ``f_thr_B (1 + s^)`` with the estimated thrust-scale errors, and the thrust-scale states (if
+        any) learn from the sample (docs/conventions.md, sec. 11).
         """
         x0 = self.x
         dt = sd.step_dt(x0.t, imu)
         wx, wy, wz, fx, fy, fz = sd.imu_floats(imu)
         gx, gy, gz = x0.b_g.tolist()
         tx, ty, tz = (wx - gx) * dt, (wy - gy) * dt, (wz - gz) * dt
+        if f_thr_B is not None and self._model:
+            if f_cmd_B is not None:
+                raise ValueError("predict takes f_cmd_B or f_thr_B, not both")
+            F = np.asarray(f_thr_B, dtype=float)
+            n_thr = self._s.size or (F.shape[1] if F.ndim == 2 else -1)
+            if F.shape != (3, n_thr) or not np.all(np.isfinite(F)):
+                raise ValueError(f"f_thr_B must be a finite (3, N) array, N the thruster count of the "
+                                 f"thrust-scale states ({self._s.size}), got shape {F.shape}")
+            fired = F.any()
+            if self._s.size and fired:
+                Fdt = F * dt
+                self._sum_thr += Fdt
+                self._acc_thr += Fdt
+                f_cmd_B = F @ (1.0 + self._s)
+            else:
+                f_cmd_B = F.sum(axis=1)
+            f_sq = float(np.einsum("ij,ij->", F, F)) if fired else 0.0  # each thruster errs on its own
         if self._model:
             cx, cy, cz = (0.0, 0.0, 0.0) if f_cmd_B is None else sd.force_floats(f_cmd_B)
             self.x = sd.propagate(x0, float(imu.t), dt, self.n, tx, ty, tz, cx, cy, cz)
-            fsq = (cx * cx + cy * cy + cz * cz) * dt
+            fsq = (cx * cx + cy * cy + cz * cz if f_thr_B is None else f_sq) * dt
             a0, a1, a2, a3, a4, a5, a6 = self._acc
             self._acc = [a0 + fx * dt, a1 + fy * dt, a2 + fz * dt, a3 + cx * dt, a4 + cy * dt, a5 + cz * dt,
                          a6 + fsq]
@@ -208,26 +258,24 @@ class ErrorStateEKF:
         else:
             ax, ay, az = x0.b_a.tolist()
             Phi, Qd, _, _ = _transition(x0, self.n, T, tx, ty, tz, s3 * k - ax, s4 * k - ay, s5 * k - az, noise)
-        if self._b.size:  # fix error: over the distance flown in the block
-            Fb, Qb = fix_error_transition(math.dist(self.x.p_O.tolist(), x0.p_O.tolist()), self._fix_var,
-                                          self._fix_length, self._fix_order)
-            P, X = self._P, self._B
-            Pn = np.empty_like(P)
-            Pn[:N_ERR, :N_ERR] = predict_cov(P[:N_ERR, :N_ERR], Phi, Qd)
-            Pn[:N_ERR, X] = Phi @ P[:N_ERR, X] @ Fb.T
-            Pn[X, :N_ERR] = Pn[:N_ERR, X].T
-            Pn[X, X] = Fb @ P[X, X] @ Fb.T + Qb
-            self._P = 0.5 * (Pn + Pn.T)
-            self._b = Fb @ self._b
+        if self._nx > N_ERR:
+            Phi_x, Q_x = np.eye(self._nx), np.zeros((self._nx, self._nx))
+            Phi_x[:N_ERR, :N_ERR], Q_x[:N_ERR, :N_ERR] = Phi, Qd
+            if self._b.size:  # fix error: over the distance flown in the block
+                Fb, Qb = fix_error_transition(math.dist(self.x.p_O.tolist(), x0.p_O.tolist()), self._fix_var,
+                                              self._fix_length, self._fix_order)
+                Phi_x[self._B, self._B], Q_x[self._B, self._B] = Fb, Qb
+                self._b = Fb @ self._b
+            if self._s.size:  # sec. 11: dv' = C_OB F_thr ds, held over the block like the other forces
+                Phi_x[0:6, self._S] = Gam @ (Cm @ (self._sum_thr * k))
+                self._sum_thr = np.zeros_like(self._sum_thr)
+            Phi = Phi_x
+            self._P = predict_cov(self._P, Phi_x, Q_x)
         else:
             self._P = predict_cov(self._P, Phi, Qd)
         if self._model:
-            # sec. 10: E[dx s_B^T] <- Phi E[dx s_B^T] + [Gamma C_m; 0] q_s^2 (fix error: F_b E[b s_B^T])
-            c = np.zeros((self._nx, 3))
-            if self._cxs is not None:
-                c[:N_ERR] = Phi @ self._cxs[:N_ERR]
-                if self._b.size:
-                    c[self._B] = Fb @ self._cxs[self._B]
+            # sec. 10: E[dx s_B^T] <- Phi E[dx s_B^T] + [Gamma C_m; 0] q_s^2
+            c = np.zeros((self._nx, 3)) if self._cxs is None else Phi @ self._cxs
             c[0:6] += qs2 * (Gam @ Cm)
             self._cxs = c
         self._pending = 0
@@ -241,6 +289,7 @@ class ErrorStateEKF:
         self.x, self._P, rep, A = _pose_update(self.x, self._P, fix, **kw, b_fix=self.b_fix if self._b.size else None)
         if A is not None:
             self._b = self._b + rep["dx"][self._B]
+            self._s = self._s + rep["dx"][self._S]
             if self._cxs is not None:
                 self._cxs = A @ self._cxs
         extra = {k: rep[k] for k in ("gate", "info_eigs", "observed_dirs")}
@@ -296,12 +345,18 @@ class ErrorStateEKF:
         M = self._cxs / E  # sec. 10: E[dx nu^T], nu = e_bar + n_bar
         H = np.zeros((3, self._nx))
         H[:, IDX_BA] = _I3
+        if self._s.size:  # sec. 11: the sensed force also carries the thrust-scale errors
+            if given[0]:
+                raise ValueError("with thrust-scale states update_accel takes no arguments (the filter's own block)")
+            H[:, self._S] = self._acc_thr / E
         x = self.x
         z = fm - fc - x.b_a
-        S = self._P[IDX_BA, IDX_BA] + R + M[IDX_BA] + M[IDX_BA].T
+        HM = H @ M
+        S = H @ self._P @ H.T + R + HM + HM.T
         self.x, self._P, rep, _ = _kalman_update(x, self._P, z, H, R, self.update_kw["gate_prob"], M)
         if rep["accepted"]:
             self._b = self._b + rep["dx"][self._B]
+            self._s = self._s + rep["dx"][self._S]
         self._reset_accel_block()
         out = {"t": x.t, "T": T, "accepted": rep["accepted"], "reason": rep["reason"], "nis": rep["nis"],
                "dof": 3, "gate": rep["gate"], "z": z, "sigma": np.sqrt(np.diag(S))}

@@ -178,7 +178,7 @@ class Navigator:
     @staticmethod
     def _predict(ekf, thrust_model, imu: ImuSample) -> None:
         if ekf.prediction == "model":
-            ekf.predict(imu, thrust_model.mean_specific_force(imu.t - imu.dt, imu.t))
+            ekf.predict(imu, f_thr_B=thrust_model.thruster_specific_forces(imu.t - imu.dt, imu.t))
         else:
             ekf.predict(imu)
 

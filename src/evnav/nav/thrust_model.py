@@ -45,10 +45,14 @@ class ThrustModel:
 
     def mean_specific_force(self, t0: float, t1: float) -> np.ndarray:
         """Mean commanded specific force [m/s^2], B axes, over ``(t0, t1]`` [s]."""
+        return self.thruster_specific_forces(t0, t1).sum(axis=1)
+
+    def thruster_specific_forces(self, t0: float, t1: float) -> np.ndarray:
+        """Each thruster's mean commanded specific force [m/s^2] (3, N), B axes, over ``(t0, t1]`` [s]."""
         cmd = self._cmd
         if cmd is None or t1 <= t0:
-            return np.zeros(3)
+            return np.zeros_like(self.F_dirs)
         a = max(t0, cmd.t)
         on_end = cmd.t + np.asarray(cmd.on_time_s)
         overlap = np.clip(np.minimum(on_end, t1) - a, 0.0, None)  # each thruster's on-time in the interval
-        return (self.F_dirs @ overlap) / (self.mass_kg * (t1 - t0))
+        return self.F_dirs * (overlap / (self.mass_kg * (t1 - t0)))

@@ -37,7 +37,8 @@ class ProcessNoise:
     (a control period). The thrust error is white acceleration of PSD
     ``(thrust_frac_sigma |f_cmd|)^2 thrust_corr_s``: over a sample the velocity variance grows by
     ``(thrust_frac_sigma |f_cmd|)^2 thrust_corr_s dt``, and a pulse lasting ``thrust_corr_s`` gets
-    exactly ``(thrust_frac_sigma |dv_cmd|)^2`` (shorter pulses get more: conservative).
+    exactly ``(thrust_frac_sigma |dv_cmd|)^2`` (shorter pulses get more: conservative). Given each
+    thruster's force the filter uses ``Σ_j |f_j|^2`` for ``|f_cmd|^2`` (each thruster errs on its own).
     """
 
     sigma_g: float

@@ -85,10 +85,10 @@ def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
     return inject(nominal, dx), P, {**rep, "accepted": True, "reason": "accepted", "dx": dx}, G @ IKH
 
 
-def _pose_H(U_t: np.ndarray, n: int = N_ERR, sens: np.ndarray | None = None) -> np.ndarray:
+def _pose_H(U_t: np.ndarray, n: int = N_ERR, sens: np.ndarray | None = None, fix_states: bool = False) -> np.ndarray:
     """``U^T H`` for ``H`` selecting ``[dp_O, dtheta_B]`` out of the ``n`` error states, plus the
     fix's assembly sensitivity ``sens`` (6x6 on ``[dv_O, dtheta_B]``, :class:`messages.PoseFix`) and,
-    when ``n`` > 15, the fix error ``IDX_FIX`` (the fix measures the pose plus its error)."""
+    with ``fix_states``, the fix error ``IDX_FIX`` (the fix measures the pose plus its error)."""
     H = np.zeros((U_t.shape[0], n))
     H[:, IDX_P] = U_t[:, 0:3]
     H[:, IDX_TH] = U_t[:, 3:6]
@@ -96,7 +96,7 @@ def _pose_H(U_t: np.ndarray, n: int = N_ERR, sens: np.ndarray | None = None) -> 
         US = U_t @ sens
         H[:, IDX_V] = US[:, 0:3]
         H[:, IDX_TH] += US[:, 3:6]
-    if n > N_ERR:
+    if fix_states:
         H[:, IDX_FIX] = U_t
     return H
 
@@ -160,8 +160,9 @@ def pose_update(nominal: sd.NominalState, P: np.ndarray, fix: PoseFix, gate_prob
 
 def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_eig_min, char_length_m,
                  max_prior_sigma_m=np.inf, b_fix=None, info_scale=1.0, prior_frac=0.0):
-    """:func:`pose_update` that also returns the error map ``A`` of :func:`_kalman_update`. With a
-    ``P`` larger than 15x15 the fix measures the pose plus the fix error whose estimate is ``b_fix`` (6,)."""
+    """:func:`pose_update` that also returns the error map ``A`` of :func:`_kalman_update`. With
+    ``b_fix`` (6,) the fix measures the pose plus the fix error ``IDX_FIX`` of that estimate (``P``
+    larger than 15x15; further states after them are not measured)."""
     p_fix, q_fix = _check_pose(fix.p_O, fix.q_OB)
     info = np.asarray(fix.info, dtype=float)
     if info.shape != (6, 6) or not np.all(np.isfinite(info)):
@@ -180,7 +181,7 @@ def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_ei
                             "accepted": False, "reason": "no direction observed"}, None
     U_t = V[:, keep].T * d  # rows u_i^T = v_i^T D
     n = P.shape[0]
-    H_k = _pose_H(U_t, n, fix.sens)
+    H_k = _pose_H(U_t, n, fix.sens, b_fix is not None)
     prior_var = np.einsum("ij,jk,ik->i", H_k, P, H_k)
     narrow = np.sqrt(prior_var) <= max_prior_sigma_m
     if not narrow.any():

@@ -179,7 +179,8 @@ def build(cfg: ScenarioConfig) -> Setup:
                         fix_error_length_m=n.fix_error_length_m, fix_error_order=n.fix_error_order,
                         info_scale=n.fix_info_scale,
                         prior_frac=n.fix_prior_frac,
-                        max_prior_sigma_m=n.max_prior_sigma_mm * 1e-3)
+                        max_prior_sigma_m=n.max_prior_sigma_mm * 1e-3, n_thrusters=vehicle.layout.n,
+                        thrust_scale_sigma=n.thrust_scale_pct * 1e-2 if n.prediction == "model" else 0.0)
     rig = laser_rig(cfg)
     T_BS = sensor_mount(rig)
     lay = vehicle.layout

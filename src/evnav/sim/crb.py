@@ -79,22 +79,19 @@ class Bound:
 
 def commanded_force(on_time_s: np.ndarray, dirs_B: np.ndarray, thrust_N: float, mass_kg: np.ndarray,
                     period_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and mean squared commanded specific force of each control period.
+    """Mean commanded specific force of each control period, and the mean of the sum of the squared
+    specific forces of the thrusters (each errs on its own, as in the filter: docs/conventions.md, sec. 10).
 
     Thruster ``i`` gives ``thrust_N dirs_B[i]`` from the period's start for ``on_time_s[k, i]`` [s]
     (clipped to ``[0, period_s]``); ``mass_kg`` (K,). Returns ``f_mean`` (K, 3) [m/s^2] and
-    ``f_sq`` (K,) [m^2/s^4], the time mean of ``|f|^2`` over the period (not ``|f_mean|^2``: pulses).
+    ``f_sq`` (K,) [m^2/s^4], the time mean of ``Σ_i |f_i|^2`` over the period.
     """
     on = np.clip(np.asarray(on_time_s, dtype=float), 0.0, period_s)
     F = thrust_N * np.asarray(dirs_B, dtype=float)  # (N, 3) [N]
     m = np.asarray(mass_kg, dtype=float)
     if on.ndim != 2 or on.shape[1] != F.shape[0] or m.shape != on.shape[:1]:
         raise ValueError(f"thruster on-times {on.shape}, directions {F.shape} and masses {m.shape} do not fit")
-    order = np.argsort(on, axis=1)
-    o = np.take_along_axis(on, order, axis=1)  # ascending on-times
-    active = np.cumsum(F[order][:, ::-1], axis=1)[:, ::-1]  # force of thrusters j.. (still on in segment j)
-    seg = np.diff(o, axis=1, prepend=0.0)  # segment j = [o_(j-1), o_(j))
-    f_sq = np.einsum("kj,kjc,kjc->k", seg, active, active) / (m**2 * period_s)
+    f_sq = (on @ np.einsum("ic,ic->i", F, F)) / (m**2 * period_s)
     return (on @ F) / (m[:, None] * period_s), f_sq
 
 
@@ -173,9 +170,19 @@ def _check_fix_error(fix_error, p_O, K: int) -> tuple[np.ndarray, float, int, np
     return np.array([sp * sp] * 3 + [sa * sa] * 3), length, order, p_O
 
 
+def thruster_forces(on_time_s: np.ndarray, dirs_B: np.ndarray, thrust_N: float, mass_kg: np.ndarray,
+                    period_s: float) -> np.ndarray:
+    """Each thruster's mean commanded specific force (K, 3, N) [m/s^2] over each control period (the
+    arguments of :func:`commanded_force`; their sum over thrusters is its ``f_mean``)."""
+    on = np.clip(np.asarray(on_time_s, dtype=float), 0.0, period_s)
+    m = np.asarray(mass_kg, dtype=float)
+    return (thrust_N * np.asarray(dirs_B, dtype=float)).T[None] * (on / (m[:, None] * period_s))[:, None, :]
+
+
 def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq: np.ndarray,
                   fix_t: np.ndarray, fix_info: np.ndarray, P0: np.ndarray, noise: ProcessNoise, n: float,
-                  prediction: str = "model", *, fix_error=None, p_O: np.ndarray | None = None) -> Bound:
+                  prediction: str = "model", *, fix_error=None, p_O: np.ndarray | None = None,
+                  thrust_scale_sigma: float = 0.0, f_thr_B: np.ndarray | None = None) -> Bound:
     """The bound over the periods ``[t[k], t[k+1]]`` (``t`` (K+1,) [s]) of the true attitude ``q_OB``
     (K+1, 4) at the boundaries, with the mean commanded specific force ``f_cmd_B`` (K, 3) [m/s^2] and
     its mean square ``f_cmd_sq`` (K,) [m^2/s^4] over each period.
@@ -188,6 +195,11 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
     ``fix_error = (sigma_p [m], sigma_theta [rad], length [m][, order])`` adds the fix-error states
     (module docstring; stationary prior, order 1 when left out), decorrelating over the distance between the true
     positions ``p_O`` (K+1, 3) [m] at the boundaries; None: the fixes' point noise only.
+
+    ``thrust_scale_sigma`` > 0 (model prediction) adds the filter's thrust-scale states
+    (docs/conventions.md, sec. 11): one random constant per thruster of that 1σ, driving the velocity
+    and seen by the accelerometers through each thruster's mean commanded specific force ``f_thr_B``
+    (K, 3, N) [m/s^2] over each period.
     """
     t = np.asarray(t, dtype=float)
     K = t.size - 1
@@ -209,12 +221,21 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
             fixes_at.setdefault(int(k), []).append(info)
     var_b, length, order, p_O = _check_fix_error(fix_error, p_O, K)
     model = prediction == "model"
+    ns = 0
+    if thrust_scale_sigma > 0.0:
+        f_thr_B = None if f_thr_B is None else np.asarray(f_thr_B, dtype=float)
+        if not model or f_thr_B is None or f_thr_B.ndim != 3 or f_thr_B.shape[:2] != (K, 3):
+            raise ValueError(f"thrust-scale states need the model prediction and f_thr_B (K={K}, 3, N), got "
+                             f"{prediction!r} and {None if f_thr_B is None else f_thr_B.shape}")
+        ns = f_thr_B.shape[2]
     nb = 6 * order
     B, S = slice(N_ERR, N_ERR + nb), slice(N_ERR + nb, N_ERR + nb + 3)  # fix error; integrated sensed error s_B
-    na = N_ERR + nb + 3
+    TS = slice(N_ERR + nb + 3, N_ERR + nb + 3 + ns)  # thrust-scale errors
+    na = N_ERR + nb + 3 + ns
     P = np.zeros((na, na))
     P[:N_ERR, :N_ERR] = np.asarray(P0, dtype=float)
     P[B, B] = fix_error_prior(var_b, length, order)
+    P[TS, TS] = thrust_scale_sigma**2 * np.eye(ns)
     out = np.empty((K + 1, N_ERR))
     out_b = np.empty((K + 1, 6))
     out[0], out_b[0] = np.diag(P)[:N_ERR], var_b
@@ -234,7 +255,10 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
         if model:  # sec. 10: E[dx s^T] <- Phi E[dx s^T] + q_s^2 [Gamma C_m; 0], Var(s) += q_s^2 T
             qs2 = noise.sensed_psd(float(f_cmd_sq[k]))
             qm, _ = attitude_step(tuple(q_OB[k]), n, T, *dth)
-            Q[0:6, S] = qs2 * (hill_discrete(n, T)[1] @ frames.quat_to_dcm(np.array(qm)))
+            GC = hill_discrete(n, T)[1] @ frames.quat_to_dcm(np.array(qm))
+            Q[0:6, S] = qs2 * GC
+            if ns:  # sec. 11: dv' = C F_thr ds
+                F[0:6, TS] = GC @ f_thr_B[k]
             Q[S, 0:6] = Q[0:6, S].T
             Q[S, S] = qs2 * T * _I3
         P = F @ P @ F.T + Q  # eq. 10 on [dx, b, s]
@@ -247,6 +271,8 @@ def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq
             Hx = np.zeros((3, na))
             Hx[:, IDX_BA] = _I3
             Hx[:, S] = _I3 / T
+            if ns:
+                Hx[:, TS] = f_thr_B[k]
             P = _joseph(P, Hx, (noise.sigma_a**2 / T) * _I3)
             P[S, :] = 0.0  # a new period: s starts at zero
             P[:, S] = 0.0
@@ -285,8 +311,12 @@ def bound_from_log(log, *, shape_model: bool = False, fix_error=None) -> Bound:
     f, f_sq = commanded_force(thr["on_time_s"], np.array(a["thruster_dirs_B"]), float(a["thrust_N"]), mass, period)
     fix = log["fix"] if "fix" in log else {"t": np.zeros(0), "info": np.zeros((0, 6, 6))}
     p_O = interpolate_position(truth["t"], truth["p_O"], t) if shape_model else None
+    s_sig = float(a.get("nav_thrust_scale_sigma", 0.0))
+    f_thr = thruster_forces(thr["on_time_s"], np.array(a["thruster_dirs_B"]), float(a["thrust_N"]), mass,
+                            period) if s_sig > 0.0 else None
     return posterior_crb(t, q, f, f_sq, fix["t"], fix["info"], np.array(a["nav_P0"]), ProcessNoise(**a["nav_noise"]),
-                         float(a["nav_mean_motion_rad_s"]), a["nav_prediction"], fix_error=fix_error, p_O=p_O)
+                         float(a["nav_mean_motion_rad_s"]), a["nav_prediction"], fix_error=fix_error, p_O=p_O,
+                         thrust_scale_sigma=s_sig, f_thr_B=f_thr)
 
 
 def bound_from_file(path, **kwargs) -> Bound:

@@ -153,20 +153,25 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False) -> O
             bar.stop()
     mass1 = mass0 - propellant
     dv = layout.isp_s * G0 * math.log(mass0 / mass1)
+    ekf = s.navigator.ekf  # the navigator's filter at the end (a fix replay replaces the object)
+    rec.set_attr("thrust_scale_true", (np.asarray(s.thrust_scale) - 1.0).tolist())
+    rec.set_attr("thrust_scale_est", ekf.thrust_scale.tolist())
+    rec.set_attr("thrust_scale_sigma", np.sqrt(np.diag(ekf.P_thrust_scale)).tolist())
     return Outcome(rec, propellant, dv, n_profiles)
 
 
 def _record_model(rec: Recorder, s: Setup) -> None:
     """What an offline bound needs of the filter's model and the thrusters (sim/crb.py): the filter's
-    prediction, mean motion [rad/s], noise densities, initial covariance and fix error (1σ position
-    [m], attitude [rad], decorrelation length [m], model order); the thrusters' nominal directions in B and thrust
-    [N]; the control period [s]."""
+    prediction, mean motion [rad/s], noise densities, initial covariance, fix error (1σ position
+    [m], attitude [rad], decorrelation length [m], model order) and thrust-scale prior (1σ, 0: no such
+    states); the thrusters' nominal directions in B and thrust [N]; the control period [s]."""
     ekf, layout = s.navigator.ekf, s.vehicle.layout
     rec.set_attr("nav_prediction", ekf.prediction)
     rec.set_attr("nav_mean_motion_rad_s", float(ekf.n))
     rec.set_attr("nav_noise", asdict(ekf.noise))
     rec.set_attr("nav_P0", np.asarray(ekf.P).tolist())
     rec.set_attr("nav_fix_error", list(ekf.fix_error))
+    rec.set_attr("nav_thrust_scale_sigma", float(np.sqrt(ekf.P_thrust_scale[0, 0])) if ekf.thrust_scale.size else 0.0)
     rec.set_attr("thruster_dirs_B", np.asarray(layout.dirs_B).tolist())
     rec.set_attr("thrust_N", float(layout.thrust_N))
     rec.set_attr("control_period_s", s.control_every * s.dt)

@@ -81,6 +81,13 @@ def summarize(log: dict, *, duration_s: float, seed: int, wall_time_s: float, se
         nav[f"{name}_err_final_{unit}"] = [float(v) for v in e * scale]
         nav[f"{name}_sigma_final_{unit}"] = [float(v) for v in sig * scale]
         nav[f"{name}_err_over_sigma_final"] = [float(v) for v in e / sig]
+    attrs = log.get("attrs", {})
+    if len(attrs.get("thrust_scale_sigma", [])):  # thrust-scale states (docs/conventions.md, sec. 11)
+        e = np.asarray(attrs["thrust_scale_true"], float) - np.asarray(attrs["thrust_scale_est"], float)
+        sig = np.asarray(attrs["thrust_scale_sigma"], float)
+        nav["thrust_scale_err_final"] = [float(v) for v in e]
+        nav["thrust_scale_sigma_final"] = [float(v) for v in sig]
+        nav["thrust_scale_err_over_sigma_sq_mean"] = float(np.mean((e / sig) ** 2))
     # Two-sided 95 % interval of the time-averaged NEES if the samples were independent (a guide only).
     n_eff = max(1, int(np.sum(keep) // 10))
     nav["nees_interval_95"] = [float(chi2.ppf(0.025, N_ERR * n_eff) / n_eff), float(chi2.ppf(0.975, N_ERR * n_eff) / n_eff)]
