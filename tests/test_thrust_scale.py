@@ -64,7 +64,7 @@ def test_cross_covariance_is_the_sensitivity_of_the_nominal_propagation():
     base = _filter(x0, _p0(), sigma_s)
     eps = 1e-3
     plus, minus = {}, {}
-    plan = np.array([0, 2, 5, 7, 10])  # pairs 0-3, 2-1, 4-7 and 8-9 fire; the others never do
+    plan = np.array([0, 2, 5, 7, 10])  # pairs (0, 1), (0, 3), (6, 7), (5, 6), (8, 11); 2, 4, 9, 10 never fire
     fired = sorted({i for p in plan for i in PAIRS[p]})
     for j in fired:
         plus[j] = _filter(x0, _p0(), 0.0)
