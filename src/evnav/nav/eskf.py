@@ -351,15 +351,13 @@ class ErrorStateEKF:
             H[:, self._S] = self._acc_thr / E
         x = self.x
         z = fm - fc - x.b_a
-        HM = H @ M
-        S = H @ self._P @ H.T + R + HM + HM.T
         self.x, self._P, rep, _ = _kalman_update(x, self._P, z, H, R, self.update_kw["gate_prob"], M)
         if rep["accepted"]:
             self._b = self._b + rep["dx"][self._B]
             self._s = self._s + rep["dx"][self._S]
         self._reset_accel_block()
         out = {"t": x.t, "T": T, "accepted": rep["accepted"], "reason": rep["reason"], "nis": rep["nis"],
-               "dof": 3, "gate": rep["gate"], "z": z, "sigma": np.sqrt(np.diag(S))}
+               "dof": 3, "gate": rep["gate"], "z": z, "sigma": np.sqrt(np.diag(rep["S"]))}
         if "dx" in rep:
             out["dx"] = rep["dx"]
         return out

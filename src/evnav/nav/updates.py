@@ -54,7 +54,7 @@ def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
     first 15). ``M = E[dx v^T]`` (nxk): correlation of the prior error with the measurement noise ``v``
     (docs/conventions.md, sec. 10; Simon 2006, sec. 7.1), None for none. Returns
     ``(nominal, P, report, A)`` with ``A = G (I - K H)`` the map of the prior error onto the new one
-    (None when gated).
+    (None when gated); ``report`` carries the innovation covariance ``S``.
     """
     k = y.shape[0]
     C = P @ H.T if M is None else P @ H.T + M  # cov(dx, z)
@@ -64,7 +64,7 @@ def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
     W = np.linalg.solve(S, np.column_stack([y, C.T]))  # [S^-1 y, S^-1 C^T]
     nis = float(y @ W[:, 0])
     gate = chi2_gate(gate_prob, k)
-    rep = {"nis": nis, "dof": k, "gate": gate}
+    rep = {"nis": nis, "dof": k, "gate": gate, "S": S}
     if not nis <= gate:
         return nominal, P, {**rep, "accepted": False, "reason": f"gated: NIS {nis:.3g} > {gate:.3g} ({k} dof)"}, None
     K = W[:, 1:].T  # eq. 11: K = C S^-1 (= P H^T S^-1 without correlation)

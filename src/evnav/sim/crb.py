@@ -86,13 +86,27 @@ def commanded_force(on_time_s: np.ndarray, dirs_B: np.ndarray, thrust_N: float, 
     (clipped to ``[0, period_s]``); ``mass_kg`` (K,). Returns ``f_mean`` (K, 3) [m/s^2] and
     ``f_sq`` (K,) [m^2/s^4], the time mean of ``Σ_i |f_i|^2`` over the period.
     """
+    on, F, m = _thrust_inputs(on_time_s, dirs_B, thrust_N, mass_kg, period_s)
+    f_sq = (on @ np.einsum("ic,ic->i", F, F)) / (m**2 * period_s)
+    return (on @ F) / (m[:, None] * period_s), f_sq
+
+
+def thruster_forces(on_time_s: np.ndarray, dirs_B: np.ndarray, thrust_N: float, mass_kg: np.ndarray,
+                    period_s: float) -> np.ndarray:
+    """Each thruster's mean commanded specific force (K, 3, N) [m/s^2] over each control period (the
+    arguments of :func:`commanded_force`; their sum over thrusters is its ``f_mean``)."""
+    on, F, m = _thrust_inputs(on_time_s, dirs_B, thrust_N, mass_kg, period_s)
+    return F.T[None] * (on / (m[:, None] * period_s))[:, None, :]
+
+
+def _thrust_inputs(on_time_s, dirs_B, thrust_N, mass_kg, period_s):
+    """``(on (K, N) [s] clipped to the period, F (N, 3) [N], m (K,) [kg])``; ``ValueError`` unless they fit."""
     on = np.clip(np.asarray(on_time_s, dtype=float), 0.0, period_s)
-    F = thrust_N * np.asarray(dirs_B, dtype=float)  # (N, 3) [N]
+    F = thrust_N * np.asarray(dirs_B, dtype=float)
     m = np.asarray(mass_kg, dtype=float)
     if on.ndim != 2 or on.shape[1] != F.shape[0] or m.shape != on.shape[:1]:
         raise ValueError(f"thruster on-times {on.shape}, directions {F.shape} and masses {m.shape} do not fit")
-    f_sq = (on @ np.einsum("ic,ic->i", F, F)) / (m**2 * period_s)
-    return (on @ F) / (m[:, None] * period_s), f_sq
+    return on, F, m
 
 
 def _segments(t_rows, rows: np.ndarray, t, width: int, what: str) -> tuple[np.ndarray, np.ndarray]:
@@ -168,15 +182,6 @@ def _check_fix_error(fix_error, p_O, K: int) -> tuple[np.ndarray, float, int, np
         raise ValueError(f"fix error states need the true positions p_O as finite ({K + 1}, 3), got "
                          f"{None if p_O is None else p_O.shape}")
     return np.array([sp * sp] * 3 + [sa * sa] * 3), length, order, p_O
-
-
-def thruster_forces(on_time_s: np.ndarray, dirs_B: np.ndarray, thrust_N: float, mass_kg: np.ndarray,
-                    period_s: float) -> np.ndarray:
-    """Each thruster's mean commanded specific force (K, 3, N) [m/s^2] over each control period (the
-    arguments of :func:`commanded_force`; their sum over thrusters is its ``f_mean``)."""
-    on = np.clip(np.asarray(on_time_s, dtype=float), 0.0, period_s)
-    m = np.asarray(mass_kg, dtype=float)
-    return (thrust_N * np.asarray(dirs_B, dtype=float)).T[None] * (on / (m[:, None] * period_s))[:, None, :]
 
 
 def posterior_crb(t: np.ndarray, q_OB: np.ndarray, f_cmd_B: np.ndarray, f_cmd_sq: np.ndarray,
@@ -308,12 +313,12 @@ def bound_from_log(log, *, shape_model: bool = False, fix_error=None) -> Bound:
     t = np.append(thr["t"], thr["t"][-1] + period)
     q = interpolate_attitude(truth["t"], truth["q_OB"], t)
     mass = np.interp(thr["t"], truth["t"], truth["mass_kg"])
-    f, f_sq = commanded_force(thr["on_time_s"], np.array(a["thruster_dirs_B"]), float(a["thrust_N"]), mass, period)
+    thrust = (thr["on_time_s"], np.array(a["thruster_dirs_B"]), float(a["thrust_N"]), mass, period)
+    f, f_sq = commanded_force(*thrust)
     fix = log["fix"] if "fix" in log else {"t": np.zeros(0), "info": np.zeros((0, 6, 6))}
     p_O = interpolate_position(truth["t"], truth["p_O"], t) if shape_model else None
     s_sig = float(a.get("nav_thrust_scale_sigma", 0.0))
-    f_thr = thruster_forces(thr["on_time_s"], np.array(a["thruster_dirs_B"]), float(a["thrust_N"]), mass,
-                            period) if s_sig > 0.0 else None
+    f_thr = thruster_forces(*thrust) if s_sig > 0.0 else None
     return posterior_crb(t, q, f, f_sq, fix["t"], fix["info"], np.array(a["nav_P0"]), ProcessNoise(**a["nav_noise"]),
                          float(a["nav_mean_motion_rad_s"]), a["nav_prediction"], fix_error=fix_error, p_O=p_O,
                          thrust_scale_sigma=s_sig, f_thr_B=f_thr)
