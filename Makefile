@@ -39,9 +39,13 @@ browser:
 run: $(STAMP)
 	$(BIN)/evnav simulate
 
+# One pytest worker per core (at most 4); a test file stays on one worker, so its module fixtures
+# (a Monte-Carlo campaign, a recorded run) are computed once. `make test PYTEST_ARGS=` runs serially.
+PYTEST_ARGS ?= -n auto --maxprocesses 4 --dist loadfile
+
 test: $(STAMP) browser
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
