@@ -52,7 +52,8 @@ document.querySelectorAll("table.sortable").forEach(function (table) {
 """
 
 
-def _fmt(v) -> str:
+def fmt_value(v) -> str:
+    """A table cell's text: 4 significant digits for floats, "nan", blank for None."""
     if isinstance(v, bool) or v is None:
         return "" if v is None else str(v)
     if isinstance(v, (float, np.floating)):
@@ -71,7 +72,7 @@ def table(columns: list[str], rows: list[list], *, sortable: bool = False, links
         for j, v in enumerate(row):
             f = (formats or {}).get(j)
             text = html.escape(format(v, f) if f and isinstance(v, (int, float, np.number)) and not isinstance(v, bool)
-                               else _fmt(v))
+                               else fmt_value(v))
             if j == 0 and links and k in links:
                 text = f'<a href="{html.escape(links[k])}">{text}</a>'
             num = isinstance(v, (int, float, np.number)) and not isinstance(v, bool)

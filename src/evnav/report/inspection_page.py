@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 
 from evnav.inspection.files import read_detections
-from evnav.report.html import _fmt, table
+from evnav.report.html import fmt_value, table
 
 # (label, summary.inspection key, factor); rows whose key the summary lacks are left out
 HEADLINE = [
@@ -51,7 +51,7 @@ def _headline(insp: dict, clearance_m) -> str:
     if clearance_m is not None:
         rows.append(("least clearance, every step [m]", "control.clearance_min_m", _num(clearance_m, 1.0)))
     body = "".join(f'<tr data-key="{html.escape(key)}"><td class="text">{html.escape(label)}</td>'
-                   + (f'<td data-v="{v!r}">{html.escape(_fmt(v))}</td>' if v is not None else "<td>-</td>") + "</tr>"
+                   + (f'<td data-v="{v!r}">{html.escape(fmt_value(v))}</td>' if v is not None else "<td>-</td>") + "</tr>"
                    for label, key, v in rows)
     return (f'<div class="scroll"><table id="inspection-headline"><thead><tr><th>quantity</th><th>value</th></tr>'
             f"</thead><tbody>{body}</tbody></table></div>")

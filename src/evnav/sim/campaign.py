@@ -156,7 +156,7 @@ def run_campaign(scenario: str | None, seeds: list[int], overrides: dict | None 
         folder.log(f"campaign {base.name}: {len(seeds)} seeds {seeds[0]}..{seeds[-1]}, {len(seeds) - len(todo)} "
                    f"complete, {len(todo)} to fly on {scheduler or 'a local cluster'}"
                    + (f"; removed unfinished {', '.join(stale)}" if stale else ""))
-        results = _fly_all(folder, {s: cfgs[s] for s in todo}, scheduler, workers, plots, run_reports, progress)
+        results = fly_all(folder, {s: cfgs[s] for s in todo}, scheduler, workers, plots, run_reports, progress)
         from evnav.sim.campaign_results import csv_text, pooled  # scipy: after the scheduler answered
 
         runs, traces = _collect(folder, seeds, done, results, base)
@@ -174,7 +174,7 @@ def run_campaign(scenario: str | None, seeds: list[int], overrides: dict | None 
     return CampaignResult(folder.out, runs, pool, [s for s in seeds if done[s] is not None], wall)
 
 
-def _fly_all(folder: CampaignFolder, cfgs: dict[int, ScenarioConfig], scheduler, workers, plots, run_reports,
+def fly_all(folder: CampaignFolder, cfgs: dict[int, ScenarioConfig], scheduler, workers, plots, run_reports,
              progress, what: str = "seed") -> dict[int, dict]:
     """Submit every run (keyed by seed, or by sortie: ``what``); gather as they finish, logging each;
     Ctrl-C cancels what is still queued."""

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from evnav.config import ScenarioConfig, override
-from evnav.sim.campaign import CampaignError, _fly_all
+from evnav.sim.campaign import CampaignError, fly_all
 from evnav.sim.campaign_folder import CampaignFolder, write_atomic
 from evnav.sim.run import resolve_scenario
 
@@ -90,7 +90,7 @@ def fly_survey(scenario: str | None, overrides: dict | None = None, *, out: Path
         todo = [k for k in cfgs if done[k] is None]
         folder.log(f"survey {base.name}: {len(cfgs)} sorties, {len(cfgs) - len(todo)} complete, {len(todo)} to fly "
                    f"on {scheduler or 'a local cluster'}" + (f"; removed unfinished {', '.join(stale)}" if stale else ""))
-        results = _fly_all(folder, {k: cfgs[k] for k in todo}, scheduler, workers, plots, run_reports, progress,
+        results = fly_all(folder, {k: cfgs[k] for k in todo}, scheduler, workers, plots, run_reports, progress,
                            what="sortie")
         summaries = {k: done[k] if done[k] is not None else results[k].get("summary") for k in cfgs}
         failed = [k for k in cfgs if summaries[k] is None]
