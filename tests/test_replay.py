@@ -77,6 +77,8 @@ def test_cli_replay_prints_the_match_and_writes_the_folder(sim_run, tmp_path):
     assert "equal to the recording's: 160 of 160" in r.stdout
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["replay"]["complete"] and s["replay"]["states_equal_to_recorded"] == 160
+    page = (tmp_path / "o" / "report.html").read_text()  # the recording holds truth: the run's page, judged
+    assert f'{s["nav"]["pos_err_rms_m"] * 1e3:.4g}' in page and "Position error" in page
 
 
 def test_killed_recording_keeps_its_completed_chunks(tmp_path):
@@ -146,6 +148,7 @@ def test_ros2_bag_replays_through_the_command_line(tmp_path):
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["nav"]["fixes_accepted"] >= 3
     assert s["replay"]["messages"]["/imu"] == 801
+    assert not (tmp_path / "out" / "report.html").exists()  # no truth in a bag: nothing to judge
     p_end = np.array(s["nav"]["p_O_final_m"])
     true_end = next(m for m in reversed(truth) if abs(m.t - 8.0) < 1e-9)
     assert np.linalg.norm(p_end - true_end.p_O) < 0.01  # tracks the truth the bag never saw

@@ -201,13 +201,14 @@ def replay(
                                                     "(e.g. nav.scan_window_s=2; docs/config.md)"),
     out: Path | None = typer.Option(None, "--out", help="results folder (default: runs/replay-<name>-<time>)"),
     plots: bool = typer.Option(True, "--plots/--no-plots", help="write PNG plots"),
+    report: bool = typer.Option(True, "--report/--no-report", help="write report.html (where the recording holds truth)"),
 ):
     """Fly the onboard navigator on a recording and write its estimate, fixes, plots and a summary."""
     _import_deferred("evnav.replay")
     from evnav.config import parse_sets
     from evnav.replay import replay as run_replay
 
-    result = run_replay(recording, scenario, parse_sets(sets), out, plots=plots)
+    result = run_replay(recording, scenario, parse_sets(sets), out, plots=plots, report=report)
     for line in result.warnings:
         print(f"evnav: warning: {line}", file=sys.stderr)
     s = result.summary

@@ -130,8 +130,9 @@ class _Onboard:
 
 
 def replay(path, scenario: str | None = None, overrides: dict | None = None, out_dir: Path | None = None, *,
-           write: bool = True, plots: bool = True) -> ReplayResult:
-    """Replay the recording at ``path``; write config, time series, plots and summary to ``out_dir``."""
+           write: bool = True, plots: bool = True, report: bool = True) -> ReplayResult:
+    """Replay the recording at ``path``; write config, time series, plots and summary to ``out_dir``,
+    and (``report``, where the recording holds truth) ``report.html`` as ``evnav simulate`` does."""
     from evnav.sim.loop import _record_fix, error_fields
 
     path = Path(path)
@@ -308,6 +309,10 @@ def replay(path, scenario: str | None = None, overrides: dict | None = None, out
             from evnav.report.inspection import write_product
 
             write_product(product, tmp / "inspection", plots=plots)
+        if report and "truth" in table and "err" in table:
+            from evnav.sim.run import write_report
+
+            write_report(tmp, table, summary, cfg, product)
         (tmp / "summary.json").write_text(json.dumps(nan_to_null(summary), indent=2, allow_nan=False) + "\n")
         publish(tmp, out_dir)
     except BaseException:

@@ -60,6 +60,19 @@ def _default_out(cfg: ScenarioConfig) -> Path:
     return Path("runs") / f"{stamp}-{cfg.name}-s{cfg.seed}"
 
 
+def write_report(folder: Path, log, summary: dict, cfg: ScenarioConfig, product=None) -> Path:
+    """``folder/report.html`` of one run or replay with truth (``log`` holds the ``err`` and ``truth``
+    channels), judged against ``cfg.bounds``; it embeds the maps of ``product`` (an
+    :class:`~evnav.inspection.product.InspectionResult`) from ``folder/inspection``."""
+    from evnav.report.html import run_page
+    from evnav.report.inspection_page import sections
+    from evnav.sim.trace import trace
+    from evnav.sim.verdict import limits, violations
+
+    insp = sections(summary, folder / "inspection", product.gaps) if product is not None else []
+    return run_page(folder / "report.html", trace(log), summary, limits(cfg.bounds), violations(summary, cfg.bounds), insp)
+
+
 def run(cfg: ScenarioConfig, out_dir: Path | None = None, *, progress: bool = False, plots: bool = True,
         report: bool = True, write: bool = True) -> RunResult:
     """Fly the scenario in closed loop; write config, time series, PNG plots (``plots``), the HTML page
@@ -99,13 +112,7 @@ def run(cfg: ScenarioConfig, out_dir: Path | None = None, *, progress: bool = Fa
                 write_points_npz(tmp / "inspection" / "points.npz", outcome.inspection.points, s_ins["profiles_n"],
                                  s_ins["profiles_unplaced"])
         if report:  # after the inspection product: the page embeds its maps
-            from evnav.report.html import run_page
-            from evnav.report.inspection_page import sections
-            from evnav.sim.trace import trace
-            from evnav.sim.verdict import limits, violations
-
-            insp = sections(summary, tmp / "inspection", outcome.inspection.gaps) if outcome.inspection else []
-            run_page(tmp / "report.html", trace(log), summary, limits(cfg.bounds), violations(summary, cfg.bounds), insp)
+            write_report(tmp, log, summary, cfg, outcome.inspection)
         (tmp / "summary.json").write_text(json.dumps(nan_to_null(summary), indent=2, allow_nan=False) + "\n")
         publish(tmp, out_dir)
     except BaseException:
