@@ -111,6 +111,18 @@ def pytest_terminal_summary(terminalreporter, config):
         tr.write_line(f"{test:38.38s} {quantity:42.42s} {value:10.4g} {op:2s} {bound:<10.4g}")
 
 
+@pytest.fixture(scope="session")
+def browser():
+    """Debian's Chromium through playwright (``tests/browser.py``), one per test process."""
+    playwright = pytest.importorskip("playwright.sync_api", reason="playwright (a test extra) is not installed")
+    from browser import launch
+
+    with playwright.sync_playwright() as p:
+        b = launch(p)
+        yield b
+        b.close()
+
+
 CAMPAIGN_ARGS = ["default", "--seeds", "1-3", "--set", "duration_s=3", "--no-run-reports"]
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from browser import needs_chromium, open_page, plot_count
 from conftest import CAMPAIGN_ARGS, evnav_cmd
 from evnav.sim.campaign_folder import CampaignFolder
 from evnav.sim.run import resolve_scenario
@@ -171,3 +172,28 @@ def test_a_run_that_raises_does_not_stop_the_campaign(tmp_path):
     assert "seed 2: FAILED" in log and "Traceback (most recent call last)" in log and "NotADirectoryError" in log
     assert json.loads((out / "campaign.json").read_text())["failed"] == [2]
     assert (out / "report.html").is_file()
+
+
+@pytest.mark.slow
+@needs_chromium
+def test_campaign_page_renders_offline_and_sorts(browser, short_campaign, tmp_path):
+    page, errors, requests = open_page(browser, short_campaign["out"] / "report.html")
+    assert errors == [] and requests == []
+    assert plot_count(page) >= 6
+    table = page.locator("table.sortable")
+    heads = table.locator("th").all_inner_texts()
+    col = heads.index("pos RMS [mm]")
+
+    def column():
+        return [float(x) for x in table.locator(f"tbody tr td:nth-child({col + 1})").all_inner_texts()]
+
+    table.locator("th").nth(col).click()
+    up = column()
+    assert up == sorted(up) and len(up) == 3
+    table.locator("th").nth(col).click()
+    assert column() == sorted(up, reverse=True)
+    # the worst runs link to their folders
+    href = page.locator("h2:has-text('Worst runs') + div a").first.get_attribute("href")
+    assert href.startswith("runs/s000") and (short_campaign["out"] / href).exists()
+    page.screenshot(path=str(tmp_path / "campaign.png"), full_page=True)
+    page.close()
