@@ -57,7 +57,7 @@ def test_replay_with_the_recorded_configuration_is_exact(sim_run, tmp_path):
     for key in ("pos_err_rms_m", "att_err_rms_deg", "nees_mean", "fixes_accepted", "fixes_rejected", "nis_sum"):
         assert r.summary["nav"][key] == res.summary["nav"][key], key
     assert r.summary["control"]["standoff_min_m"] == res.summary["control"]["standoff_min_m"]
-    assert {p.name for p in (tmp_path / "replay").iterdir()} == {"config.yaml", "timeseries.h5", "summary.json"}
+    assert {p.name for p in (tmp_path / "replay").iterdir()} == {"config.yaml", "timeseries.h5", "summary.json", "report.html"}
 
 
 def test_changed_scan_window_is_an_open_loop_rerun_of_the_same_data(sim_run, tmp_path):
