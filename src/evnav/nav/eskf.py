@@ -215,6 +215,8 @@ class ErrorStateEKF:
         if nb:
             self._P[self._B, self._B] = fix_error_prior(self._fix_var, self._fix_length, self._fix_order)
         self._P[self._S, self._S] = thrust_scale_sigma**2 * np.eye(ns)
+        self._Phi_x, self._Q_x = np.eye(self._nx), np.zeros((self._nx, self._nx))  # _flush's buffers
+        self._iB = np.arange(N_ERR, N_ERR + nb)  # the fix-error states' diagonal
         self._b = np.zeros(nb)  # estimate of the fix-error states
         self._s = np.zeros(ns)  # estimate of the thrust-scale errors
         self.n = float(n)
@@ -429,13 +431,21 @@ class ErrorStateEKF:
             ax, ay, az = x0.b_a.tolist()
             Phi, Qd, _, _ = _transition(x0, self.n, T, tx, ty, tz, s3 * k - ax, s4 * k - ay, s5 * k - az, noise)
         if self._nx > N_ERR:
-            Phi_x, Q_x = np.eye(self._nx), np.zeros((self._nx, self._nx))
+            # the augmented Phi and Q: buffers kept between blocks, the same entries rewritten each time
+            # (the rest stays identity and zero); read only until the next block
+            Phi_x, Q_x = self._Phi_x, self._Q_x
             Phi_x[:N_ERR, :N_ERR], Q_x[:N_ERR, :N_ERR] = Phi, Qd
             if self._b.size:  # fix error: over the distance flown in the block
-                Fb, Qb = fix_error_transition(math.dist(self.x.p_O.tolist(), x0.p_O.tolist()), self._fix_var,
-                                              self._fix_length, self._fix_order)
-                Phi_x[self._B, self._B], Q_x[self._B, self._B] = Fb, Qb
-                self._b = Fb @ self._b
+                dist = math.dist(self.x.p_O.tolist(), x0.p_O.tolist())
+                if self._fix_order == 1:  # fix_error_transition's rho I and (1 - rho^2) diag(var), in place
+                    rho = math.exp(-dist / self._fix_length)
+                    Phi_x[self._iB, self._iB] = rho
+                    Q_x[self._iB, self._iB] = (1.0 - rho * rho) * self._fix_var
+                    self._b = rho * self._b  # = (rho I) @ b, exactly
+                else:
+                    Fb, Qb = fix_error_transition(dist, self._fix_var, self._fix_length, self._fix_order)
+                    Phi_x[self._B, self._B], Q_x[self._B, self._B] = Fb, Qb
+                    self._b = Fb @ self._b
             if self._s.size:  # sec. 11: dv' = C_OB F_thr ds, held over the block like the other forces
                 Phi_x[0:6, self._S] = Gam @ (Cm @ (self._sum_thr * k))
                 self._sum_thr = np.zeros_like(self._sum_thr)

@@ -17,7 +17,9 @@ trajectory scans are assembled on (:meth:`DelayedFusion.pose_at`).
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass, replace
+from operator import itemgetter
 from typing import NamedTuple
 
 import numpy as np
@@ -28,6 +30,8 @@ from evnav.nav.scan import interpolate_pose
 from evnav.nav.thrust_model import ThrustModel, ThrustState
 
 EPS_T = 1e-9  # [s] times this close are the same instant
+
+_time = itemgetter(0)  # of a pose-history entry (t, p_O, q_OB)
 
 
 class Event(NamedTuple):
@@ -203,7 +207,8 @@ class DelayedFusion:
         h = self._hist
         if t <= h[0][0]:
             return h[0][1], h[0][2]
-        for i in range(len(h) - 1, 0, -1):
-            if h[i - 1][0] <= t:
-                return interpolate_pose(t, h[i - 1], h[i])
-        return h[-1][1], h[-1][2]
+        if len(h) == 1:
+            return h[-1][1], h[-1][2]
+        # the last i with h[i - 1].t <= t (times never decrease), at most the last interval
+        i = min(bisect_right(h, t, key=_time), len(h) - 1)
+        return interpolate_pose(t, h[i - 1], h[i])

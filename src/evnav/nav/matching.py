@@ -73,6 +73,16 @@ def _residual_jacobian(pts_B, q_T, C_TB, cp_T, n_T):
     return r, J
 
 
+def _median(a: np.ndarray) -> float:
+    """``np.median`` of a finite non-empty 1-D array, bit for bit (the same partition and mean of the
+    middle pair), without its wrapper's cost (it runs once per matching iteration)."""
+    k = a.size // 2
+    if a.size % 2:
+        return float(np.partition(a, k)[k])
+    part = np.partition(a, (k - 1, k))
+    return float((part[k - 1] + part[k]) / 2.0)
+
+
 def huber_weights(r: np.ndarray, huber_m: float) -> np.ndarray:
     """Huber IRLS weights of residuals ``r`` [m]: 1 within ``huber_m`` [m], ``huber_m / |r|`` beyond."""
     a = np.abs(r)
@@ -195,7 +205,7 @@ def match_scan(model: ShapeQueries, pts_B, T_TB0, *, max_iter: int = 15, huber_m
         r_in = r[inl]
         if size >= shrink_below_m:
             continue
-        new_gate = min(gate, max(4.0 * sigma_m, gate_k * _MAD_TO_SIGMA * float(np.median(np.abs(r_in)))))
+        new_gate = min(gate, max(4.0 * sigma_m, gate_k * _MAD_TO_SIGMA * _median(np.abs(r_in))))
         settled = fine and new_gate >= 0.95 * gate  # the fine phase has run and the gate moved < 5 %
         gate, fine = new_gate, True
         if settled and (size < tol or step_sd < tol_sd):

@@ -28,6 +28,14 @@ def chi2_gate(prob: float, dof: int) -> float:
     return float(chi2.ppf(prob, dof))
 
 
+@lru_cache(maxsize=8)
+def _eye(n: int) -> np.ndarray:
+    """The identity ``n x n``, read-only (an update per accelerometer block and per fix needs two)."""
+    eye = np.eye(n)
+    eye.setflags(write=False)
+    return eye
+
+
 def inject(nominal: sd.NominalState, dx: np.ndarray) -> sd.NominalState:
     """Nominal ⊕ error: additive for p, v, biases; ``q <- q ⊗ exp(dtheta)`` (Solà 2017, eq. 283)."""
     q = quat_mul(nominal.q_OB, exp_quat(dx[IDX_TH]))
@@ -73,13 +81,13 @@ def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
     # eq. 13 in Joseph form, (I - KH) P (I - KH)^T + K R K^T [- (I - KH) M K^T - K M^T (I - KH)^T]:
     # stays symmetric positive definite for any gain and under rounding; the short form (I - KH) P does
     # not when a fix is far more precise than the prior (mm fixes on cm priors).
-    IKH = np.eye(P.shape[0]) - K @ H
+    IKH = _eye(P.shape[0]) - K @ H
     P = IKH @ P @ IKH.T + K @ R @ K.T
     if M is not None:
         X = IKH @ M @ K.T
         P = P - X - X.T
     # reset (Solà 2017, eq. 287): G = blockdiag(I, I, I - skew(dtheta)/2, I, I)
-    G = np.eye(P.shape[0])
+    G = _eye(P.shape[0]).copy()
     G[IDX_TH, IDX_TH] -= 0.5 * skew(dx[IDX_TH])
     P = G @ P @ G.T
     P = 0.5 * (P + P.T)
