@@ -12,6 +12,8 @@ so only the predicted motion relative to ``t_ref`` matters, which the IMU gives 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from evnav import frames
@@ -23,7 +25,7 @@ def _pose(p, q, what: str) -> tuple[np.ndarray, np.ndarray]:
     if p.shape != (3,) or not np.isfinite(p).all():
         raise ValueError(f"{what}: position must be a finite 3-vector, got {p!r}")
     q = np.asarray(q, dtype=float)
-    if q.shape != (4,) or not np.isfinite(q).all() or abs(np.linalg.norm(q) - 1.0) > 1e-6:
+    if q.shape != (4,) or not np.isfinite(q).all() or abs(math.sqrt(float(q @ q)) - 1.0) > 1e-6:
         raise ValueError(f"{what}: q_OB must be a finite unit quaternion, got {q!r}")
     return p, q
 
@@ -56,19 +58,26 @@ def assemble_scan(profiles: list[LaserProfile], poses: list, t_ref: float, p_ref
         if prof.t < t_prev:
             raise ValueError(f"assemble_scan: profile {k} time {prof.t!r} s is before the previous {t_prev!r} s")
         t_prev = prof.t
-        p_i, q_i = _pose(p_i, q_i, f"pose of profile {k}")
         pts_S = prof.pts_S
+        if pts_S.shape[0] == 0:
+            _pose(p_i, q_i, f"pose of profile {k}")
+            continue
+        p_i, q_i = _pose(p_i, q_i, f"pose of profile {k}")
         if not np.isfinite(pts_S).all():
             raise ValueError(f"assemble_scan: profile {k} (t={prof.t!r} s) has non-finite points")
-        if pts_S.shape[0] == 0:
-            continue
-        q = np.broadcast_to(np.asarray(prof.quality, dtype=float), (pts_S.shape[0],))
+        q = np.asarray(prof.quality, dtype=float)
+        if q.shape != (pts_S.shape[0],):
+            q = np.broadcast_to(q, (pts_S.shape[0],))
         C_BOi = C_BO_ref @ frames.quat_to_dcm(q_i)
         R = C_BOi @ C_BS  # eq. S1-S2
         t = C_BOi @ p_BS + C_BO_ref @ (p_i - p_ref)
         good = q > 0
-        chunks.append(pts_S[good] @ R.T + t)
-        wts.append(q[good])
+        if good.all():  # every point kept (the usual case): no gathered copies
+            chunks.append(np.ascontiguousarray(pts_S) @ R.T + t)
+            wts.append(q)
+        else:
+            chunks.append(pts_S[good] @ R.T + t)
+            wts.append(q[good])
         times.append(np.full(chunks[-1].shape[0], float(prof.t)))
     if not chunks:
         return (np.zeros((0, 3)), np.zeros(0)) + ((np.zeros(0),) if with_times else ())
