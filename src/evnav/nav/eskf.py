@@ -21,13 +21,14 @@ The derivation of every block is in docs/conventions.md, sec. 6-10. Vocabulary a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from evnav import frames
 from evnav.messages import IDX_BA, N_ERR, FixReport, ImuSample, NavState, PoseFix
 from evnav.nav import strapdown as sd
+from evnav.nav.eskf_checks import check_fix_error, check_nominal, check_P0, check_settings, check_thrust_states
+from evnav.nav.eskf_state import FilterState, copied
 from evnav.nav.smoother import FilterHistory
 from evnav.nav.transition import (  # noqa: F401  (error_transition, ProcessNoise: part of this module's API)
     ProcessNoise,
@@ -41,6 +42,7 @@ from evnav.nav.transition import (  # noqa: F401  (error_transition, ProcessNois
 from evnav.nav.updates import (  # noqa: F401  (the update functions: part of this module's API)
     IDX_FIX,
     INFO_ROT_SCALE_M,
+    _eye,
     _kalman_update,
     _pose_update,
     chi2_gate,
@@ -56,74 +58,6 @@ _I3 = np.eye(3)
 # What ErrorStateEKF changes as it runs (everything else is fixed at construction): snapshot/restore.
 _RUN_STATE = ("x", "_P", "_b", "_s", "_last_omega_m", "_start", "_pending", "_sum", "_sum_thr", "_prediction",
               "_thrust_pred", "_acc_t0", "_acc", "_acc_thr", "_cxs")
-
-
-def _copied(v):
-    """A copy that shares nothing changeable: arrays (memory order kept, as ``copy.deepcopy`` does) and
-    lists; the rest is immutable (numbers, strings, None, and nominal states, never changed in place)."""
-    if isinstance(v, np.ndarray):
-        return v.copy(order="K")
-    return list(v) if isinstance(v, list) else v
-
-
-@dataclass(frozen=True, slots=True)
-class FilterState:
-    """The run state of an :class:`ErrorStateEKF` at time ``t`` [s] (:meth:`ErrorStateEKF.snapshot`):
-    the nominal state, the covariance of all states, the pending covariance block and accelerometer
-    block sums, in the order of ``_RUN_STATE``. Restoring it gives the filter back bit for bit."""
-
-    t: float
-    values: tuple
-    history: tuple | None = None  # FilterHistory.mark() when the filter records its history
-
-
-def _check_nominal(x) -> None:
-    if not isinstance(x, sd.NominalState):
-        raise ValueError(f"ErrorStateEKF nominal must be a strapdown.NominalState, got {type(x).__name__}")
-    if not math.isfinite(x.t):
-        raise ValueError(f"ErrorStateEKF nominal.t={x.t!r} is not finite")
-    for k, shape in (("p_O", (3,)), ("v_O", (3,)), ("q_OB", (4,)), ("b_a", (3,)), ("b_g", (3,))):
-        a = np.asarray(getattr(x, k))
-        if a.shape != shape or not np.all(np.isfinite(a)):
-            raise ValueError(f"ErrorStateEKF nominal.{k}={a.tolist()!r} must be a finite array of shape {shape}")
-    nq = float(np.linalg.norm(x.q_OB))
-    if abs(nq - 1.0) > 1e-6:
-        raise ValueError(f"ErrorStateEKF nominal.q_OB has norm {nq!r}; expected a unit quaternion "
-                         "(NominalState.from_arrays normalises)")
-
-
-def _check_P0(P0: np.ndarray) -> None:
-    if P0.shape != (N_ERR, N_ERR) or not np.all(np.isfinite(P0)):
-        raise ValueError(f"initial covariance P0 has shape {P0.shape} or is not finite; expected 15x15")
-    scale = float(np.max(np.abs(P0)))
-    asym = float(np.max(np.abs(P0 - P0.T)))
-    if asym > 1e-9 * scale:
-        i, j = np.unravel_index(np.argmax(np.abs(P0 - P0.T)), P0.shape)
-        raise ValueError(f"initial covariance P0 is not symmetric: P0[{i},{j}]={P0[i, j]!r}, P0[{j},{i}]={P0[j, i]!r}")
-    eig = np.linalg.eigvalsh(0.5 * (P0 + P0.T))
-    if eig[0] < -1e-9 * max(eig[-1], 0.0):
-        raise ValueError(f"initial covariance P0 is not positive semi-definite: smallest eigenvalue {eig[0]!r}")
-
-
-def _check_settings(n, noise, cov_every, gate_prob, floors, positive, max_prior_sigma_m, prior_frac) -> None:
-    if not (math.isfinite(n) and n >= 0.0):
-        raise ValueError(f"ErrorStateEKF mean motion n={n!r} rad/s must be finite and non-negative")
-    if not isinstance(noise, ProcessNoise):
-        raise ValueError(f"ErrorStateEKF noise must be a ProcessNoise, got {type(noise).__name__}")
-    if not (float(cov_every).is_integer() and cov_every >= 1):
-        raise ValueError(f"cov_every={cov_every!r} must be an integer of at least 1")
-    if not (0.0 < gate_prob < 1.0):
-        raise ValueError(f"gate_prob={gate_prob!r} must lie in (0, 1)")
-    for k, v in floors.items():
-        if not (math.isfinite(v) and v >= 0.0):
-            raise ValueError(f"{k}={v!r} must be finite and non-negative")
-    for k, v in positive.items():
-        if not (math.isfinite(v) and v > 0.0):
-            raise ValueError(f"{k}={v!r} must be finite and positive")
-    if not max_prior_sigma_m > 0.0:
-        raise ValueError(f"max_prior_sigma_m={max_prior_sigma_m!r} must be positive (inf: no limit)")
-    if not (math.isfinite(prior_frac) and 0.0 <= prior_frac <= 1.0):
-        raise ValueError(f"prior_frac={prior_frac!r} must lie in [0, 1]")
 
 
 THRUST_SCALE_SIGMA = 0.02  # prior 1-sigma of each thruster's thrust-scale error (nav.assumed_thrust_scale_error_pct)
@@ -179,28 +113,17 @@ class ErrorStateEKF:
                  fix_error_att_rad: float = math.radians(0.3), fix_error_length_m: float = 0.5, fix_error_order: int = 1,
                  info_scale: float = 0.01, prior_frac: float = 0.3, n_thrusters: int = 0,
                  thrust_scale_sigma: float | None = None):
-        _check_nominal(nominal)
+        check_nominal(nominal)
         P0 = np.array(P0, dtype=float)
-        _check_P0(P0)
-        _check_settings(n, noise, cov_every, gate_prob, {"floor_pos_m": floor_pos_m, "floor_att_rad": floor_att_rad},
+        check_P0(P0)
+        check_settings(n, noise, cov_every, gate_prob, {"floor_pos_m": floor_pos_m, "floor_att_rad": floor_att_rad},
                         {"info_eig_min": info_eig_min, "info_rot_scale_m": info_rot_scale_m, "info_scale": info_scale},
                         max_prior_sigma_m, prior_frac)
         _check_prediction(prediction)
-        for k, v in (("fix_error_pos_m", fix_error_pos_m), ("fix_error_att_rad", fix_error_att_rad)):
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"{k}={v!r} must be finite and non-negative")
-        if not (math.isfinite(fix_error_length_m) and fix_error_length_m > 0.0):
-            raise ValueError(f"fix_error_length_m={fix_error_length_m!r} must be positive")
-        if fix_error_order not in (1, 2):
-            raise ValueError(f"fix_error_order={fix_error_order!r} must be 1 or 2")
+        check_fix_error(fix_error_pos_m, fix_error_att_rad, fix_error_length_m, fix_error_order)
         if thrust_scale_sigma is None:  # the shipped 2 % wherever the states apply
             thrust_scale_sigma = THRUST_SCALE_SIGMA if n_thrusters and prediction == "thrust" else 0.0
-        if not (math.isfinite(thrust_scale_sigma) and thrust_scale_sigma >= 0.0):
-            raise ValueError(f"thrust_scale_sigma={thrust_scale_sigma!r} must be finite and non-negative")
-        if int(n_thrusters) != n_thrusters or n_thrusters < 0:
-            raise ValueError(f"n_thrusters={n_thrusters!r} must be a non-negative integer")
-        if thrust_scale_sigma > 0.0 and (n_thrusters == 0 or prediction != "thrust"):
-            raise ValueError("thrust-scale states need n_thrusters > 0 and prediction='thrust'")
+        check_thrust_states(thrust_scale_sigma, n_thrusters, prediction)
         self.x = nominal
         self._fix_var = np.array([fix_error_pos_m**2] * 3 + [fix_error_att_rad**2] * 3)
         self._fix_length = float(fix_error_length_m)
@@ -215,7 +138,6 @@ class ErrorStateEKF:
         if nb:
             self._P[self._B, self._B] = fix_error_prior(self._fix_var, self._fix_length, self._fix_order)
         self._P[self._S, self._S] = thrust_scale_sigma**2 * np.eye(ns)
-        self._Phi_x, self._Q_x = np.eye(self._nx), np.zeros((self._nx, self._nx))  # _flush's buffers
         self._iB = np.arange(N_ERR, N_ERR + nb)  # the fix-error states' diagonal
         self._b = np.zeros(nb)  # estimate of the fix-error states
         self._s = np.zeros(ns)  # estimate of the thrust-scale errors
@@ -293,7 +215,7 @@ class ErrorStateEKF:
         """A copy of the run state now (nothing is brought up to date first: restoring it continues the
         pending covariance block exactly)."""
         h = self._history
-        return FilterState(self.x.t, tuple(_copied(getattr(self, k)) for k in _RUN_STATE),
+        return FilterState(self.x.t, tuple(copied(getattr(self, k)) for k in _RUN_STATE),
                            None if h is None else h.mark())
 
     @property
@@ -334,7 +256,7 @@ class ErrorStateEKF:
         if state.values[1].shape != self._P.shape:
             raise ValueError(f"filter state has {state.values[1].shape[0]} states, this filter {self._nx}")
         for k, v in zip(_RUN_STATE, state.values):
-            setattr(self, k, _copied(v))
+            setattr(self, k, copied(v))
         if self._history is not None and state.history is not None:
             self._history.rewind(state.history)
 
@@ -431,9 +353,7 @@ class ErrorStateEKF:
             ax, ay, az = x0.b_a.tolist()
             Phi, Qd, _, _ = _transition(x0, self.n, T, tx, ty, tz, s3 * k - ax, s4 * k - ay, s5 * k - az, noise)
         if self._nx > N_ERR:
-            # the augmented Phi and Q: buffers kept between blocks, the same entries rewritten each time
-            # (the rest stays identity and zero); read only until the next block
-            Phi_x, Q_x = self._Phi_x, self._Q_x
+            Phi_x, Q_x = _eye(self._nx).copy(), np.zeros((self._nx, self._nx))
             Phi_x[:N_ERR, :N_ERR], Q_x[:N_ERR, :N_ERR] = Phi, Qd
             if self._b.size:  # fix error: over the distance flown in the block
                 dist = math.dist(self.x.p_O.tolist(), x0.p_O.tolist())
