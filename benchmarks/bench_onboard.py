@@ -1,0 +1,115 @@
+"""The onboard half alone: CPU time per simulated second of each input the navigator takes, on the
+default mission's own inputs, and a check that another version of the code gives the same states.
+
+The closed loop (seed 1) is flown once with a tap that keeps every message the onboard side receives
+and every point where it reads the navigator's state (as ``evnav replay`` does); then a fresh
+navigator is fed those inputs ``repeats`` times and each kind is timed (process CPU, one thread):
+``on_imu`` (the prediction, and the fusion of a fix that lands during the sample), ``on_command``
+(the accelerometer update), ``on_profile`` (the scan windows), ``state()`` (the controller's reads).
+``--save FILE`` writes the states read (``.npz``); ``--check FILE`` compares them bit for bit with
+a file written by another version of the code (run that version with its ``src`` on ``PYTHONPATH``).
+
+Usage: ``python benchmarks/bench_onboard.py [seconds] [repeats] [--save FILE | --check FILE]``
+(default 60 s, 3 runs).
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from evnav.config import parse_config
+from evnav.sim import loop
+from evnav.sim.build import build
+from evnav.threads import limit_threads
+
+FIELDS = ("t", "p_O", "v_O", "q_OB", "b_a", "b_g", "omega_OB_B", "P")
+
+
+class _Tap:
+    """The onboard inputs of a closed loop in order, and where the loop reads the state."""
+
+    def __init__(self):
+        self.events: list[tuple[str, object]] = []
+
+    def command(self, t, est, cmd):
+        self.events += [("state", None), ("cmd", cmd)]
+
+    def imu(self, imu):
+        self.events.append(("imu", imu))
+
+    def profile(self, prof, t):
+        self.events.append(("prof", prof))
+
+    def fix(self, report, t):
+        pass
+
+    def record(self, truth, nav, standoff_m):
+        self.events.append(("state", None))
+
+
+def _fly(cfg, events) -> tuple[dict[str, float], list]:
+    nav = build(cfg).navigator
+    calls = {"imu": nav.on_imu, "cmd": nav.on_command, "prof": nav.on_profile, "state": lambda _: nav.state()}
+    cpu, t, states = time.process_time, dict.fromkeys(calls, 0.0), []
+    for kind, msg in events:
+        c0 = cpu()
+        out = calls[kind](msg)
+        t[kind] += cpu() - c0
+        if kind == "state":
+            states.append(out)
+    return t, states
+
+
+NAMES = {"imu": "on_imu (prediction, landing fixes)", "cmd": "on_command (accelerometer update)",
+         "prof": "on_profile (scan windows)", "state": "state() reads"}
+
+
+def measure(seconds: float = 60.0, repeats: int = 3) -> tuple[dict[str, float], list]:
+    """``({input: CPU ms per simulated second (median of repeats)}, the states of the last run)``."""
+    limit_threads(1)
+    cfg = parse_config({"duration_s": seconds, "seed": 1})
+    tap = _Tap()
+    loop.closed_loop(build(cfg), seconds, tap=tap)
+    runs = [_fly(cfg, tap.events) for _ in range(repeats)]
+    med = {k: 1e3 * statistics.median(r[0][k] for r in runs) / seconds for k in runs[0][0]}
+    return med, runs[-1][1]
+
+
+def run(seconds: float = 60.0, repeats: int = 3) -> dict[str, float]:
+    """CPU ms per simulated second of each input, the navigator's total and its multiple of real time."""
+    med, _ = measure(seconds, repeats)
+    out = {f"{NAMES[k]} [ms/sim-s]": v for k, v in med.items()}
+    out["navigator total [ms/sim-s]"] = sum(med.values())
+    out["navigator realtime factor (one core)"] = 1e3 / sum(med.values())
+    return out
+
+
+def _arrays(states) -> dict[str, np.ndarray]:
+    out = {f: np.array([np.asarray(getattr(s, f), float) for s in states]) for f in FIELDS}
+    out["status"] = np.array([s.status for s in states])
+    return out
+
+
+if __name__ == "__main__":
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    opts = {}
+    for flag in ("--save", "--check"):
+        if flag in sys.argv:
+            opts[flag] = sys.argv[sys.argv.index(flag) + 1]
+            args.remove(opts[flag])
+    secs, reps = (float(args[0]) if args else 60.0), (int(args[1]) if len(args) > 1 else 3)
+    med, states = measure(secs, reps)
+    for k, v in med.items():
+        print(f"{NAMES[k]:38s} {v:8.2f} ms/sim-s")
+    total = sum(med.values())
+    print(f"{'navigator total':38s} {total:8.2f} ms/sim-s ({1e3 / total:.0f}x real time)")
+    if "--save" in opts:
+        np.savez(opts["--save"], **_arrays(states))
+    if "--check" in opts:
+        ref, new = np.load(opts["--check"]), _arrays(states)
+        diff = [k for k in new if ref[k].shape != new[k].shape or not np.array_equal(ref[k], new[k])]
+        print(f"{len(states)} states: " + ("identical, bit for bit" if not diff else f"DIFFER in {diff}"))
