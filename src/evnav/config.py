@@ -559,6 +559,20 @@ class InspectionConfig(_Model):
         description="deviation from each point's own laser ray (about 2x cheaper; differs from the closest points "
                     "near features made of separate, intersecting parts: docs/inspection.md)",
     )
+    register_strips: StrictBool = Field(
+        False,
+        description="register each survey strip rigidly (normal offset, two tilts) to the surface the strips "
+                    "before it measured where they overlap (docs/inspection.md)",
+    )
+    step_min_mm: Float = Field(
+        1.0, gt=0.0, le=100.0, json_schema_extra=EXPERT,
+        description="a jump of the model's surface height between neighbouring cells this large is a step edge [mm]",
+    )
+    step_clear_mm: Float = Field(
+        10.0, ge=0.0, le=500.0,
+        description="damage is not sought this close to the model's step edges (the pose's 3-sigma along the "
+                    "surface; 0: no mask) [mm]",
+    )
 
     @model_validator(mode="after")
     def _range(self):

@@ -165,6 +165,32 @@ def smooth_cells(grid: CellGrid, clear_m: float, crease_deg: float = 10.0) -> np
     return ok
 
 
+def step_cells(grid: CellGrid, min_step_m: float = 0.001, reach_m: float | None = None) -> np.ndarray:
+    """Cells beside a step of the model's surface: a cell within ``reach_m`` (default two cell edges) [m]
+    whose centre stands more than ``min_step_m`` [m] off this cell's tangent plane (a seam strip's edge,
+    whose wall faces the region's cone of normals leaves out, so no crease marks it). A smooth surface's
+    sag over ``reach`` is ``reach^2 / 2R``: 0.02 mm at 10 mm on a 2 m hull."""
+    reach_m = 2.0 * grid.size_m if reach_m is None else reach_m
+    if grid.n == 0:
+        return np.zeros(0, bool)
+    tree = cKDTree(grid.centre_T)
+    sm = tree.sparse_distance_matrix(tree, reach_m, output_type="ndarray")
+    i, j = sm["i"], sm["j"]
+    h = np.abs(np.einsum("ij,ij->i", grid.centre_T[j] - grid.centre_T[i], grid.normal_T[i]))
+    out = np.zeros(grid.n, bool)
+    out[i[h > min_step_m]] = True
+    return out
+
+
+def near(grid: CellGrid, mask: np.ndarray, dist_m: float) -> np.ndarray:
+    """Cells within ``dist_m`` [m] of a cell of ``mask`` (those included)."""
+    out = mask.copy()
+    if mask.any() and dist_m > 0:
+        d = cKDTree(grid.centre_T[mask]).query(grid.centre_T, distance_upper_bound=dist_m + 0.5 * grid.size_m)[0]
+        out |= np.isfinite(d)
+    return out
+
+
 def detect(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray, cell_mean: np.ndarray,
            cell_std: np.ndarray, cell_n: np.ndarray, *, radius_m: float, bin_m: float, reg_m: float = 0.0,
            z_min: float = 5.0, min_bins: int = 3, min_cell_points: int = 5, iterations: int = 3,

@@ -8,12 +8,21 @@ from evnav.geometry.shape import ShapeModel
 from evnav.inspection.product import InspectionParams, Inspector, Region
 
 
-def build_inspector(cfg, model: ShapeModel, T_OT, T_BS, rig_range_m: tuple[float, float], region_cfg=None) -> Inspector:
+def build_inspector(cfg, model: ShapeModel, T_OT, T_BS, rig_range_m: tuple[float, float], region_cfg=None,
+                    strip_starts_s=None) -> Inspector:
     """``cfg`` an :class:`evnav.config.InspectionConfig`, ``rig_range_m`` the laser's working range [m]
     (used where the section leaves the calibrated range unset), ``region_cfg`` a
-    :class:`evnav.config.RegionConfig` or None (the faces the profiles hit)."""
+    :class:`evnav.config.RegionConfig` or None (the faces the profiles hit), ``strip_starts_s`` the
+    plan's survey strip start times [s] (:func:`strip_starts`; None: no strip registration)."""
     return Inspector(model, np.asarray(T_OT, float), np.asarray(T_BS, float), inspection_params(cfg, rig_range_m),
-                     inspection_region(region_cfg))
+                     inspection_region(region_cfg), strip_starts_s)
+
+
+def strip_starts(pieces) -> list[float] | None:
+    """The start times [s] of a path's survey strips from its ``pieces`` ``(name, t_start, t_end)``
+    (:class:`evnav.control.path.LegPath`), None if it has fewer than two."""
+    s = [float(a) for n, a, _ in pieces if n.startswith("strip ")]
+    return s if len(s) > 1 else None
 
 
 def inspection_params(cfg, rig_range_m: tuple[float, float]) -> InspectionParams:
@@ -27,7 +36,8 @@ def inspection_params(cfg, rig_range_m: tuple[float, float]) -> InspectionParams
         max_pose_sigma_m=cfg.max_pose_sigma_mm * 1e-3,
         registration_m=cfg.registration_mm * 1e-3,
         z_min=cfg.z_min, min_bins=cfg.min_bins, batch_profiles=cfg.batch_profiles, point_stride=cfg.point_stride,
-        anchor_stride=cfg.anchor_stride, ray_cast=cfg.ray_cast,
+        anchor_stride=cfg.anchor_stride, ray_cast=cfg.ray_cast, register_strips=cfg.register_strips,
+        step_min_m=cfg.step_min_mm * 1e-3, step_clear_m=cfg.step_clear_mm * 1e-3,
     )
     return params
 

@@ -1,6 +1,7 @@
 """The product's files: ``coverage.ply`` (the region's cells as small squares with coverage, density and
-deviation), ``points.ply`` (the cloud in T with time and deviation), ``detections.csv``, and for a
-sortie of a split survey ``points.npz`` (every placed point's fields, lossless, to merge the sorties).
+deviation), ``points.ply`` (the cloud in T with time and deviation), ``detections.csv``, ``strips.csv``
+(each survey strip's registration, :mod:`evnav.inspection.strips`), and for a sortie of a split survey
+``points.npz`` (every placed point's fields, lossless, to merge the sorties).
 
 Binary little-endian PLY (Turk 1994): CloudCompare, MeshLab, Open3D and trimesh read it; the extra
 per-vertex properties are kept by CloudCompare and MeshLab as scalar fields.
@@ -86,6 +87,20 @@ def write_detections(path, detections: list[Detection]) -> Path:
         for d in detections:
             w.writerow([f"{d.x_T_m:.6f}", f"{d.y_T_m:.6f}", f"{d.z_T_m:.6f}", f"{d.size_mm:.3f}", f"{d.depth_mm:.4f}",
                         f"{d.confidence:.4f}", d.n_points, d.n_bins])
+    return Path(path)
+
+
+def write_strips(path, strips) -> Path:
+    """``strips.csv``: a row per :class:`evnav.inspection.strips.StripCorrection`, its fields as columns."""
+    from dataclasses import asdict, fields
+
+    from evnav.inspection.strips import StripCorrection
+
+    with Path(path).open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([f.name for f in fields(StripCorrection)])
+        for c in strips:
+            w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in asdict(c).values()])
     return Path(path)
 
 

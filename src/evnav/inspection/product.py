@@ -17,8 +17,9 @@ import numpy as np
 from evnav.geometry.region import region_faces
 from evnav.geometry.shape import ShapeModel
 from evnav.inspection.cells import SAMPLES_PER_CELL, CellGrid, cell_grid, pack, sample_faces, voxel_keys
-from evnav.inspection.detect import Detection, detect, plane_reference, smooth_cells
+from evnav.inspection.detect import Detection, detect, near, plane_reference, smooth_cells, step_cells
 from evnav.inspection.placement import PlacedPoints, ProfilePlacer
+from evnav.inspection.strips import StripCorrection, register_strips, step_rms, strip_labels
 from evnav.inspection.surface_map import CellMap, Gap, cell_map, gaps, good_points, point_cells
 from evnav.messages import LaserProfile, NavState
 
@@ -54,6 +55,10 @@ class InspectionParams:
     point_stride: int = 2
     anchor_stride: int = 16
     ray_cast: bool = False
+    register_strips: bool = False
+    strip_knot_s: float = 0.0
+    step_min_m: float = 0.001
+    step_clear_m: float = 0.01
 
 
 @dataclass
@@ -68,18 +73,21 @@ class InspectionResult:
     detections: list[Detection]
     points: PlacedPoints
     summary: dict = field(default_factory=dict)
+    strips: list[StripCorrection] = field(default_factory=list)
 
 
 class Inspector:
     """Onboard inspection: ``on_state``/``on_profile`` during the flight, ``finish()`` after it.
 
-    ``region`` the region (None: the faces the profiles hit)."""
+    ``region`` the region (None: the faces the profiles hit); ``strip_starts_s`` the plan's strip start
+    times [s] (:mod:`evnav.inspection.strips`; None: the points are not registered strip to strip)."""
 
     def __init__(self, model: ShapeModel, T_OT, T_BS, params: InspectionParams = InspectionParams(),
-                 region: Region | None = None):
+                 region: Region | None = None, strip_starts_s=None):
         self.model = model
         self.p = params
         self.region = region
+        self.strip_starts_s = None if strip_starts_s is None else tuple(float(t) for t in strip_starts_s)
         if region is not None and not region_faces(model, region.box_min_T, region.box_max_T, region.normal_T,
                                                    region.cone_deg).size:
             raise ValueError(f"inspection region (survey.region: box {list(region.box_min_T)} to "
@@ -97,7 +105,7 @@ class Inspector:
 
     def finish(self) -> InspectionResult:
         return build_product(self.model, self.p, self.region, self.placer.points(), self.placer.n_profiles,
-                             self.placer.unplaced)
+                             self.placer.unplaced, self.strip_starts_s)
 
 
 def region_grid(model: ShapeModel, p: InspectionParams, region: Region | None, pts: PlacedPoints) -> CellGrid:
@@ -113,14 +121,22 @@ def region_grid(model: ShapeModel, p: InspectionParams, region: Region | None, p
 
 
 def build_product(model: ShapeModel, p: InspectionParams, region: Region | None, pts: PlacedPoints,
-                  profiles_n: int, profiles_unplaced: int) -> InspectionResult:
+                  profiles_n: int, profiles_unplaced: int, strip_starts_s=None) -> InspectionResult:
     """The product of the placed points ``pts`` (one flight's, or several sorties' together:
-    :func:`concat_points`): map, coverage, gaps, as-built map, detections and the summary numbers."""
+    :func:`concat_points`): map, coverage, gaps, as-built map, detections and the summary numbers; with
+    ``strip_starts_s`` [s] (and ``p.register_strips``) each strip registered to those before it first."""
     grid = region_grid(model, p, region, pts)
     idx = point_cells(grid, pts)
     good = good_points(pts, p.max_incidence_deg, p.range_m)
-    cm = cell_map(grid, pts, idx, good, p.min_density_per_mm2)
     smooth = smooth_cells(grid, p.feature_clear_m)
+    if p.step_clear_m > 0:  # the model's own steps, moved by the pose error, are not damage
+        smooth &= ~near(grid, step_cells(grid, p.step_min_m), p.step_clear_m)
+    strips: list[StripCorrection] = []
+    if p.register_strips and strip_starts_s is not None and len(strip_starts_s) > 1 and pts.n:
+        pts, strips = register_strips(grid, pts, idx, good, strip_labels(pts.t, strip_starts_s), smooth,
+                                      starts_s=sorted(strip_starts_s), knot_s=p.strip_knot_s)
+        idx = point_cells(grid, pts)
+    cm = cell_map(grid, pts, idx, good, p.min_density_per_mm2)
     # damage is sought with the points placed well enough along the normal (not a converging start)
     sure = good & (pts.sigma_n <= p.max_pose_sigma_m)
     cs = cell_map(grid, pts, idx, sure, p.min_density_per_mm2)
@@ -146,7 +162,11 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
         "point_sigma_mm": info.get("sigma_point_m", float("nan")) * 1e3,
         "tested_area_m2": float(grid.area_m2[smooth].sum()),
     }
-    return InspectionResult(grid, cm, asb, holes, found, pts, summary)
+    if strips:
+        summary.update(strips_n=len(strips), strips_registered_n=sum(c.overlap_cells > 0 and c.offset_mm != 0.0
+                                                                     for c in strips),
+                       strip_step_before_rms_mm=step_rms(strips, after=False), strip_step_rms_mm=step_rms(strips))
+    return InspectionResult(grid, cm, asb, holes, found, pts, summary, strips)
 
 
 def concat_points(parts: list[PlacedPoints]) -> PlacedPoints:

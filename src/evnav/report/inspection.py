@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evnav.inspection.files import write_coverage_ply, write_detections, write_points_ply
+from evnav.inspection.files import write_coverage_ply, write_detections, write_points_ply, write_strips
 
 _NAMED_COS = np.cos(np.radians(10.0))  # a map direction this close to a T axis is named after it
 
@@ -241,6 +241,8 @@ def write_product(result, folder, truth=None, plots: bool = True) -> None:
     write_coverage_ply(folder / "coverage.ply", result)
     write_points_ply(folder / "points.ply", result.points)
     write_detections(folder / "detections.csv", result.detections)
+    if result.strips:
+        write_strips(folder / "strips.csv", result.strips)
     if not plots or result.grid.n == 0:
         return
     missed = missed_truth(result, truth) if truth else None

@@ -140,11 +140,12 @@ def _fly(cfg: ScenarioConfig, progress: bool, tmp: Path | None):
     # the time series stream into the results folder as they come: memory stays bounded
     recorder = Recorder(stream_to=tmp / "timeseries.h5") if tmp is not None else None
     inspector = None
-    from evnav.inspection.factory import build_inspector, enabled
+    from evnav.inspection.factory import build_inspector, enabled, strip_starts
 
     if enabled(cfg):
         inspector = build_inspector(cfg.inspection, setup.model, setup.T_OT, setup.navigator.T_BS,
-                                    (setup.rig.range_min_m, setup.rig.range_max_m), cfg.survey.region)
+                                    (setup.rig.range_min_m, setup.rig.range_max_m), cfg.survey.region,
+                                    strip_starts(getattr(setup.path, "pieces", ())))
     wall0 = time.perf_counter()
     outcome = closed_loop(setup, cfg.duration_s, progress=progress, tap=tap, recorder=recorder, inspector=inspector)
     wall = time.perf_counter() - wall0
