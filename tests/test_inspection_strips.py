@@ -71,15 +71,24 @@ def test_strip_labels_split_at_the_starts():
     assert strip_labels(np.array([-1.0, 0.0, 5.0, 20.0, 99.0]), [0.0, 20.0]).tolist() == [0, 0, 0, 1, 1]
 
 
-def test_registration_recovers_the_offset_and_tilt(two_strips):
+RIGID = dict(strip_knot_s=0.0, strip_sigma_tilt_rad=0.006)  # one offset and two free tilts per strip
+
+
+@pytest.mark.parametrize("kw", [RIGID, {}], ids=["rigid", "default"])
+def test_registration_recovers_the_offset_and_tilt(two_strips, kw):
+    """Rigid: the offset and both tilts; the default (the offset linear in time along the strip, the tilts
+    held): the along-strip tilt as the offset's slope, the 0.05 deg roll left (0.03 mm over the swath)."""
     model, pts, true, R = two_strips
-    p = InspectionParams(step_clear_m=0.0, register_strips=True)
+    p = InspectionParams(step_clear_m=0.0, register_strips=True, **kw)
     off = build_product(model, p, REGION, pts, 2, 0, [0.0, 20.0])
     first, second = off.strips
     assert first.overlap_cells == 0 and first.offset_mm == 0.0  # nothing before it: the model's pose kept
-    # the tilts recovered: minus the applied rotation about the overlap's tangent axes (x_T, y_T up to sign)
     applied = np.degrees(frames.log_so3(R))
-    assert sorted(np.abs([second.tilt1_deg, second.tilt2_deg])) == pytest.approx(sorted(np.abs(applied[:2])), abs=0.01)
+    if kw == RIGID:  # the tilts: minus the applied rotation about the overlap's tangent axes (x_T, y_T up to sign)
+        assert sorted(np.abs([second.tilt1_deg, second.tilt2_deg])) == pytest.approx(sorted(np.abs(applied[:2])),
+                                                                                     abs=0.01)
+    else:  # the roll about the strip (x_T) held: its tilt about x_T is the smaller
+        assert min(abs(second.tilt1_deg), abs(second.tilt2_deg)) < 0.005
     # the step before: the applied motion along z at the overlap (y 0..0.02), its RMS in closed form
     x, y = np.meshgrid(np.arange(-0.2, 0.2, 0.005) + 0.0025, np.arange(0.0, 0.02, 0.005) + 0.0025, indexing="ij")
     c = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])

@@ -560,9 +560,22 @@ class InspectionConfig(_Model):
                     "near features made of separate, intersecting parts: docs/inspection.md)",
     )
     register_strips: StrictBool = Field(
-        False,
-        description="register each survey strip rigidly (normal offset, two tilts) to the surface the strips "
-                    "before it measured where they overlap (docs/inspection.md)",
+        True,
+        description="register each survey strip to the surface the strips before it measured where they overlap "
+                    "(a normal offset varying along the strip, two tilts: docs/inspection.md sec. 7)",
+    )
+    strip_knot_s: Float = Field(
+        20.0, ge=0.0, le=10000.0, json_schema_extra=EXPERT,
+        description="a strip's normal offset is piecewise linear in time with knots this far apart (0: one offset) [s]",
+    )
+    strip_sigma_offset_mm: Float = Field(
+        2.0, gt=0.0, le=1000.0, json_schema_extra=EXPERT,
+        description="prior 1-sigma of a strip's normal offset (the navigator's pose, registered to the model) [mm]",
+    )
+    strip_sigma_tilt_deg: Float = Field(
+        0.006, gt=0.0, le=90.0, json_schema_extra=EXPERT,
+        description="prior 1-sigma of a strip's two tilts (a tilt fitted on the overlap at a swath's edge "
+                    "extrapolates that edge's error over the swath: held near the navigator's) [deg]",
     )
     step_min_mm: Float = Field(
         1.0, gt=0.0, le=100.0, json_schema_extra=EXPERT,

@@ -37,6 +37,8 @@ def inspection_params(cfg, rig_range_m: tuple[float, float]) -> InspectionParams
         registration_m=cfg.registration_mm * 1e-3,
         z_min=cfg.z_min, min_bins=cfg.min_bins, batch_profiles=cfg.batch_profiles, point_stride=cfg.point_stride,
         anchor_stride=cfg.anchor_stride, ray_cast=cfg.ray_cast, register_strips=cfg.register_strips,
+        strip_knot_s=cfg.strip_knot_s, strip_sigma_offset_m=cfg.strip_sigma_offset_mm * 1e-3,
+        strip_sigma_tilt_rad=float(np.radians(cfg.strip_sigma_tilt_deg)),
         step_min_m=cfg.step_min_mm * 1e-3, step_clear_m=cfg.step_clear_mm * 1e-3,
     )
     return params

@@ -55,8 +55,10 @@ class InspectionParams:
     point_stride: int = 2
     anchor_stride: int = 16
     ray_cast: bool = False
-    register_strips: bool = False
-    strip_knot_s: float = 0.0
+    register_strips: bool = True
+    strip_knot_s: float = 20.0
+    strip_sigma_offset_m: float = 0.002
+    strip_sigma_tilt_rad: float = 1e-4
     step_min_m: float = 0.001
     step_clear_m: float = 0.01
 
@@ -134,7 +136,8 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
     strips: list[StripCorrection] = []
     if p.register_strips and strip_starts_s is not None and len(strip_starts_s) > 1 and pts.n:
         pts, strips = register_strips(grid, pts, idx, good, strip_labels(pts.t, strip_starts_s), smooth,
-                                      starts_s=sorted(strip_starts_s), knot_s=p.strip_knot_s)
+                                      starts_s=sorted(strip_starts_s), knot_s=p.strip_knot_s,
+                                      sigma_offset_m=p.strip_sigma_offset_m, sigma_tilt_rad=p.strip_sigma_tilt_rad)
         idx = point_cells(grid, pts)
     cm = cell_map(grid, pts, idx, good, p.min_density_per_mm2)
     # damage is sought with the points placed well enough along the normal (not a converging start)

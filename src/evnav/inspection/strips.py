@@ -61,19 +61,24 @@ def _cell_sums(idx: np.ndarray, dev: np.ndarray, m: int) -> tuple[np.ndarray, np
     return np.bincount(idx, minlength=m).astype(float), np.bincount(idx, dev, m)
 
 
-def _fit(A: np.ndarray, r: np.ndarray, prior: np.ndarray | None = None, iterations: int = 5) -> np.ndarray:
-    """Robust least squares ``A x ~ r`` (Tukey's biweight on a MAD scale), with rows ``prior x ~ 0``
-    appended unweighted (a smoothness prior); rank-deficient directions get the least-norm solution."""
+def _fit(A: np.ndarray, r: np.ndarray, sigma: np.ndarray, smooth: np.ndarray | None = None,
+         iterations: int = 5, scale0_m: float = 3e-4) -> np.ndarray:
+    """Robust least squares ``A x ~ r`` (Tukey's biweight on a 1.4826 MAD scale ``s``) with the prior
+    ``x ~ N(0, sigma)`` (rows ``s x / sigma``: the navigator's own pose, registered to the model, is
+    where a weakly observed direction stays) and rows ``smooth x ~ 0`` (second differences, as one cell each)."""
     w = np.ones(len(r))
     x = np.zeros(A.shape[1])
-    P = np.zeros((0, A.shape[1])) if prior is None else prior
+    sc = scale0_m
+    P0 = np.zeros((0, A.shape[1])) if smooth is None else smooth
     for _ in range(iterations):
         sw = np.sqrt(w)
+        P = np.vstack([np.diag(sc / np.asarray(sigma, float)), P0])
         x = np.linalg.lstsq(np.vstack([A * sw[:, None], P]), np.concatenate([r * sw, np.zeros(len(P))]), rcond=None)[0]
         e = r - A @ x
         s = 1.4826 * np.median(np.abs(e - np.median(e)))
         if not s > 0:
             break
+        sc = s
         u = e / (TUKEY_C * s)
         w = np.where(np.abs(u) < 1.0, (1.0 - u**2) ** 2, 0.0)
     return x
@@ -87,12 +92,14 @@ def _hats(t: np.ndarray, knots: np.ndarray) -> np.ndarray:
 
 def register_strips(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray, labels: np.ndarray,
                     usable: np.ndarray, *, min_cell_points: int = 5, min_overlap_cells: int = 50,
-                    starts_s=None, knot_s: float = 0.0) -> tuple[PlacedPoints, list[StripCorrection]]:
+                    starts_s=None, knot_s: float = 0.0, sigma_offset_m: float = 0.002,
+                    sigma_tilt_rad: float = 0.006) -> tuple[PlacedPoints, list[StripCorrection]]:
     """The points with each strip registered to the strips before it, and each strip's
     :class:`StripCorrection` (module docstring). ``idx`` the points' cells, ``good`` the points within
     incidence and range, ``labels`` their strips (:func:`strip_labels`), ``usable`` the cells fit on;
     ``knot_s`` > 0 [s]: the normal offset varies along the strip, piecewise linear in time with knots
-    about that far apart (the pose error drifts within a strip), a second-difference prior between them."""
+    about that far apart (the pose error drifts within a strip), a second-difference prior between them;
+    ``sigma_offset_m``, ``sigma_tilt_rad`` the prior 1-sigma of the correction (the pose's own error)."""
     m = grid.n
     dev, pts_T, cp_T = pts.dev.copy(), pts.pts_T.copy(), pts.cp_T.copy()
     inr = good & (idx >= 0)
@@ -129,7 +136,7 @@ def register_strips(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np
                 for j in range(nk - 2):
                     D[j, j:j + 3] = (1.0, -2.0, 1.0)
                 prior = D
-            sol = _fit(A, r, prior)
+            sol = _fit(A, r, np.r_[np.full(nk, sigma_offset_m), sigma_tilt_rad, sigma_tilt_rad], prior)
             off = (_hats(pts.t[sel], knots) if nk > 1 else np.ones((int(sel.sum()), 1))) @ sol[:nk]
             x = np.array([float(np.mean(sol[:nk])), sol[nk], sol[nk + 1]])
             dx = off[:, None] * n0 + np.cross(x[1] * e1 + x[2] * e2, pts_T[sel] - x0)
