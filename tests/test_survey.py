@@ -18,7 +18,7 @@ from evnav.config import ConfigError
 from evnav.control.clearance import REQUIRED_M
 from evnav.control.footprint import lit_points, predict_coverage, region_cells, sensor_poses
 from evnav.control.guidance import plan_pass
-from evnav.control.survey import SurveyError, plan_survey
+from evnav.control.survey import EDGE_MARGIN_M, SurveyError, plan_survey
 from evnav.geometry.region import region_faces
 from evnav.geometry.shape import ShapeModel
 from evnav.sensors.laser import LaserRig
@@ -67,21 +67,73 @@ def test_swath_from_the_rig_and_from_lit_points(footprint):
     assert np.ptp(pts[:, 1]) == pytest.approx(footprint.swath_m(0.6), abs=2e-4)
 
 
-def test_strip_spacing_follows_the_swath_and_the_outer_swaths_end_on_the_edges(footprint):
+def test_strip_spacing_follows_the_swath_and_the_outer_swaths_reach_past_the_edges(footprint):
     plate = _plate()
     lo, hi = (-0.1, -0.25, -0.3), (0.1, 0.25, 0.3)
     faces = region_faces(plate, lo, hi, (1, 0, 0), 10)
+    m = EDGE_MARGIN_M
     plan = plan_survey(plate, faces, lo, hi, footprint, overlap=0.2, strip_axis_T=(0, 0, 1), smooth_m=0.2)
     S = footprint.swath_m(0.6)
-    n = math.ceil((0.5 - S) / (0.8 * S)) + 1
-    assert plan.strips == n and plan.spacing_m == pytest.approx((0.5 - S) / (n - 1), abs=5e-4)  # W to a 2 mm lattice
+    n = math.ceil((0.5 + 2 * m - S) / (0.8 * S)) + 1
+    assert plan.strips == n and plan.spacing_m == pytest.approx((0.5 + 2 * m - S) / (n - 1), abs=5e-4)  # W to 2 mm
     assert plan.spacing_m <= 0.8 * S
     y = np.round(plan.path.p_T[:, 1], 4)
     ys = np.unique(y[plan.path.v_mps > 0.02])  # the strips at speed (not the pivots)
     assert len(ys) == n
     assert np.diff(ys) == pytest.approx(plan.spacing_m, abs=1e-3)
-    assert ys[0] - S / 2 == pytest.approx(-0.25, abs=2e-3) and ys[-1] + S / 2 == pytest.approx(0.25, abs=2e-3)
+    assert ys[0] - S / 2 == pytest.approx(-0.25 - m, abs=2e-3) and ys[-1] + S / 2 == pytest.approx(0.25 + m, abs=2e-3)
     assert plan.gaps == [] and plan.clearance_m >= 0.59
+    # the stripe (63.5 mm behind the body centre, docs/survey.md sec. 3) runs m past both ends of every strip
+    x_s = float(footprint.stripe_offset_B(0.6)[0])
+    z = plan.path.p_T[:, 2]  # the strips (the pivots move across them at their ends)
+    assert z.min() + x_s == pytest.approx(-0.3 - m, abs=2e-3) and z.max() + x_s == pytest.approx(0.3 + m, abs=2e-3)
+    with pytest.raises(SurveyError, match="edge margin 60 mm must be in"):
+        plan_survey(plate, faces, lo, hi, footprint, strip_axis_T=(0, 0, 1), edge_margin_m=0.06)
+
+
+@pytest.mark.parametrize("shift_T", [(0.0, 0.02, 0.0), (0.0, -0.02, 0.0), (0.0, 0.0, 0.02), (0.0, 0.0, -0.02)])
+def test_a_plan_flown_20mm_off_still_covers_the_region(footprint, shift_T):
+    """The flight is off the plan by its navigation and tracking errors (survey-patch: 7.8 mm RMS, 24.8 mm at
+    most): the plan is predicted on the plate moved by -shift, which is the path flown shift off. With the
+    swaths and the strips' ends reaching the edge margin past the region the region stays covered; with
+    the outer swaths ending on the edges (margin 0, the planner before) a sliver of 20 mm x the region's
+    length (or width) is lost at one edge."""
+    plate = _plate()
+    lo, hi = (-0.1, -0.25, -0.3), (0.1, 0.25, 0.3)
+    faces = region_faces(plate, lo, hi, (1, 0, 0), 10)
+    moved = _plate()
+    moved.vertices_T = moved.vertices_T - np.asarray(shift_T)
+    moved = ShapeModel(moved.vertices_T, moved.faces, "moved plate")
+    lo_m, hi_m = np.asarray(lo) - shift_T, np.asarray(hi) - shift_T
+    cells = region_cells(moved, region_faces(moved, lo_m, hi_m, (1, 0, 0), 10), lo_m, hi_m, 0.005)
+    share = {}
+    for m in (0.0, EDGE_MARGIN_M):
+        plan = plan_survey(plate, faces, lo, hi, footprint, strip_axis_T=(0, 0, 1), smooth_m=0.2, edge_margin_m=m)
+        share[m] = predict_coverage(moved, plan.path, footprint, cells, min_points=20, laser_rate_hz=30.0).share
+    lost = 0.02 * (0.6 if shift_T[1] else 0.5) / 0.3  # the sliver's share of the 0.5 m x 0.6 m region
+    assert share[EDGE_MARGIN_M] == pytest.approx(1.0, abs=1e-3)
+    assert 1.0 - share[0.0] == pytest.approx(lost, rel=0.25)
+
+
+def test_hidden_surface_is_no_part_of_the_region():
+    """A 3 mm strip laid on a plate (overlapping closed shells, as the station's seams are built) hides
+    the plate under it: the planner's cells and the inspection's grid both leave it out, and both give the
+    visible area in closed form (the plate less the strip's foot plus the strip's top; the strip's 3 mm sides
+    lie outside the 10° cone)."""
+    from evnav.inspection.cells import cell_grid
+
+    plate = trimesh.creation.box((0.04, 1.0, 1.0))
+    plate.apply_translation([-0.02, 0.0, 0.0])
+    strip = trimesh.creation.box((0.003 + 0.001, 0.05, 1.0))  # its foot 1 mm into the plate
+    strip.apply_translation([0.001, 0.0, 0.0])
+    both = trimesh.util.concatenate([plate, strip])
+    model = ShapeModel(both.vertices, both.faces, "plate with a strip")
+    lo, hi = (-0.1, -0.2, -0.2), (0.1, 0.2, 0.2)
+    faces = region_faces(model, lo, hi, (1, 0, 0), 10)
+    visible = 0.4 * 0.4 - 0.05 * 0.4 + 0.05 * 0.4  # the plate's square less the foot, plus the strip's top
+    grid = cell_grid(model, faces, 0.005, box_T=(np.asarray(lo), np.asarray(hi)))
+    assert grid.area_m2.sum() == pytest.approx(visible, rel=2e-3)  # the foot counted too: 0.18 m^2
+    assert region_cells(model, faces, lo, hi, 0.005).area_m2.sum() == pytest.approx(visible, rel=2e-3)
 
 
 def test_plate_coverage_is_the_swath_times_the_length(footprint):

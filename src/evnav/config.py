@@ -425,6 +425,11 @@ class SurveyConfig(_Model):
     standoff_m: Float = Field(0.6, ge=0.4, le=0.9, description="distance of the strips from the surface [m]")
     speed_mps: Float = Field(0.03, gt=0.0, le=0.076, description="speed along the strips [m/s]")
     overlap: Float = Field(0.2, ge=0.0, le=0.8, description="share of the swath two neighbouring strips both see [-]")
+    edge_margin_mm: Float = Field(
+        25.0, ge=0.0, le=100.0,
+        description="the stripe reaches this far past the region's edges, across the strips (the outer swaths) and "
+                    "along them (the strips' ends), for the flown pose's error; at most half the swath [mm]",
+    )
     start_T: Vec3 | None = Field(
         None, description="approach: the survey starts over this point (on or near the surface) and flies to the "
                           "first strip; none: it starts on the first strip [m]",

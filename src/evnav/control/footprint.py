@@ -24,10 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from evnav.geometry.region import exterior
 from evnav.geometry.shape import ShapeModel
 
 MAX_INCIDENCE_DEG = 60.0
-EMBEDDED_M = 0.02  # a region face with another face this close above it lies inside a shell (not surface)
 
 
 @dataclass(frozen=True)
@@ -141,7 +141,7 @@ class RegionCells:
 
 
 def region_cells(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, cell_m: float) -> RegionCells:
-    """The region's :class:`RegionCells` from the :func:`exterior` samples of :func:`region_samples`
+    """The region's :class:`RegionCells` from the :func:`~evnav.geometry.region.exterior` samples of :func:`region_samples`
     at ``cell_m / 3``."""
     pts, w, fid = region_samples(model, faces, box_min_T, box_max_T, cell_m / 3.0)
     outside = exterior(model, pts, model.face_normals_T[fid])
@@ -151,16 +151,6 @@ def region_cells(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, cel
     keys, inv = np.unique(cell_codes(pts, cell_m), return_inverse=True)
     return RegionCells(keys, np.bincount(inv.ravel(), weights=w, minlength=len(keys)), cell_m, cKDTree(pts),
                        inv.ravel())
-
-
-def exterior(model: ShapeModel, pts_T: np.ndarray, normals_T: np.ndarray, depth_m: float = EMBEDDED_M) -> np.ndarray:
-    """Mask of surface samples on the outside of the structure: no face within ``depth_m`` [m] along
-    their outward normal. A model built as overlapping closed shells (a seam strip or a handrail's
-    foot on the hull) has faces inside another shell that no sensor can see; they are not surface."""
-    if not len(pts_T):
-        return np.zeros(0, bool)
-    t, _, _ = model.cast_rays(pts_T + 1e-4 * normals_T, normals_T)
-    return t > depth_m
 
 
 def cell_codes(points_T, cell_m: float) -> np.ndarray:

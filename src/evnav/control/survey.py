@@ -8,11 +8,13 @@ with an approach from the start pose (docs/survey.md).
    median-filtered over 11 cm) gives its width in arc length ``W``
    (what the stripe must sweep on a curved skin). The swath at the standoff ``r`` is
    ``S = 2 r tan(half-angle of the fan)`` (:meth:`LaserFootprint.swath_m`); strips step by at most
-   ``(1 − overlap) S``: ``n = ceil((W − S) / ((1 − overlap) S)) + 1`` strips, their centre lines at
-   arc ``S/2 + k (W − S)/(n − 1)`` from the edge, so the outer swaths end on the region's edges.
+   ``(1 − overlap) S`` over the width with an edge margin ``m`` on each side:
+   ``n = ceil((W + 2m − S) / ((1 − overlap) S)) + 1`` strips, their centre lines at arc
+   ``S/2 − m + k (W + 2m − S)/(n − 1)`` from the edge, so the outer swaths reach ``m`` past the region's
+   edges (the flown pose errs across the track).
 3. Each strip is a straight pass along ``±a`` (:func:`evnav.control.guidance.plan_pass`: the surface
    followed at the standoff, lifted or cut for clearance), long enough that the stripe, which lies
-   off the body centre along x_B, reaches past both edges. The attitude keeps x_R along ``+a`` on
+   off the body centre along x_B, reaches ``m`` past both edges. The attitude keeps x_R along ``+a`` on
    every strip (the vehicle flies the return strips backwards instead of yawing 180°, which at the
    attitude loop's 0.05 rad/s would cost a minute per turn); z_R looks along the smoothed normal.
 4. Strips (and the approach, a pass from over ``start_T`` to the first strip) are joined by pivots
@@ -32,13 +34,18 @@ from scipy.ndimage import median_filter
 
 from evnav.constants import G0
 from evnav.control.clearance import REQUIRED_M, Gap, check_chords
-from evnav.control.footprint import LaserFootprint, exterior, region_samples
+from evnav.control.footprint import LaserFootprint, region_samples
 from evnav.control.guidance import STANDOFF_RANGE_M, plan_pass, unit_rows
 from evnav.control.path import ACCEL_MAX_MPS2, RATE_MAX_RAD_S, LegPath, _speed_profile, leg_path
 from evnav.control.sorties import Sortie, SortieError, split_sorties
+from evnav.geometry.region import exterior
 from evnav.geometry.shape import ShapeModel
 
-END_MARGIN_M = 0.02  # the stripe runs this far past the region's edges at both ends of a strip
+# The stripe reaches this far past the region's edges, across the strips (the outer swaths) and along
+# them (the strips' ends): the flown pose is off the plan by the navigation and tracking errors, on
+# survey-patch 7.8 mm RMS, 24.8 mm at most (seed 1, 1100 s); with the outer swaths ending on the edge
+# the flight left 0.5 % of the region uncovered along its first strip's outer edge (docs/survey.md sec. 6).
+EDGE_MARGIN_M = 0.025
 _PROFILE_BIN_M = 0.01  # bins of the cross-track height profile
 _FEATURE_BINS = 11  # the profile's median window (11 cm): narrower features are not skin to sweep
 _SAMPLE_M = 0.002  # lattice of the region samples the frame and the profile come from
@@ -106,10 +113,11 @@ def region_frame(pts: np.ndarray, w: np.ndarray, normals: np.ndarray, up_T=None,
 
 
 def strip_offsets(c2: np.ndarray, h: np.ndarray, swath_m: float, overlap: float,
-                  step_m: float = 0.0) -> tuple[np.ndarray, float, float]:
+                  step_m: float = 0.0, margin_m: float = 0.0) -> tuple[np.ndarray, float, float]:
     """Cross-track offsets of the strips' centre lines (step 2) from the region samples' cross-track
     coordinates ``c2`` and heights ``h`` [m] on a lattice of ``step_m`` [m] (each sample stands for
-    ``step_m / 2`` on either side): ``(offsets, arc width W, spacing along the arc)``."""
+    ``step_m / 2`` on either side), the outer swaths ``margin_m`` [m] (at most ``swath_m / 2``: the centre
+    lines stay over the region) past the edges: ``(offsets, arc width W, spacing along the arc)``."""
     edges = np.arange(c2.min(), c2.max() + _PROFILE_BIN_M, _PROFILE_BIN_M)
     k = np.clip(np.digitize(c2, edges) - 1, 0, len(edges) - 1)
     n = np.bincount(k, minlength=len(edges))
@@ -126,9 +134,10 @@ def strip_offsets(c2: np.ndarray, h: np.ndarray, swath_m: float, overlap: float,
         raise SurveyError(f"the region is {W * 1e3:.0f} mm wide across the strips, narrower than the laser's "
                           f"{swath_m * 1e3:.0f} mm swath at the standoff: widen the region box", "region")
     step = (1.0 - overlap) * swath_m
-    n = int(math.ceil((W - swath_m) / step - 1e-9)) + 1
-    spacing = (W - swath_m) / (n - 1) if n > 1 else 0.0
-    centres = 0.5 * swath_m + spacing * np.arange(n)
+    span = W + 2.0 * margin_m  # the arc the swaths cover, the margins past both edges included
+    n = int(math.ceil((span - swath_m) / step - 1e-9)) + 1
+    spacing = (span - swath_m) / (n - 1) if n > 1 else 0.0
+    centres = 0.5 * swath_m - margin_m + spacing * np.arange(n)
     if n == 1:
         centres = np.array([0.5 * W])
     return np.interp(centres, arc, x), W, spacing
@@ -139,10 +148,11 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
                 clearance_m: float = REQUIRED_M, standoff_max_m: float = STANDOFF_RANGE_M[1], start_T=None,
                 strip_axis_T=None, up_T=None, smooth_m: float = 0.5, reach_m: float | None = None,
                 spacing_m: float = 0.01, sortie_max_s: float | None = None, sortie_max_kg: float | None = None,
-                kg_of=None) -> SurveyPlan:
+                kg_of=None, edge_margin_m: float = EDGE_MARGIN_M) -> SurveyPlan:
     """Boustrophedon survey of the region ``faces`` clipped to the box ``box_min_T``-``box_max_T`` [m]
-    (module docstring), split into sorties of at most ``sortie_max_s`` [s] and ``sortie_max_kg`` [kg]
-    (``kg_of(path)`` the propellant [kg]; both None: one sortie). ``SurveyError`` for a region without
+    (module docstring; the stripe ``edge_margin_m`` [m] past its edges, at most half a swath), split
+    into sorties of at most ``sortie_max_s`` [s] and ``sortie_max_kg`` [kg] (``kg_of(path)`` the
+    propellant [kg]; both None: one sortie). ``SurveyError`` for a region without
     area or narrower than the swath, none of whose strips can be flown clear of the structure, or with
     a strip that alone exceeds a sortie's limit."""
     if len(faces) == 0:
@@ -157,11 +167,14 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
         raise SurveyError("the region's faces have no area inside its box", "region")
     c, a, wx, u = region_frame(pts, w, model.face_normals_T[fid], up_T, strip_axis_T)
     swath = footprint.swath_m(standoff_m)
-    offsets, _, spacing = strip_offsets((pts - c) @ wx, (pts - c) @ u, swath, overlap, _SAMPLE_M)
+    if not 0.0 <= edge_margin_m <= 0.5 * swath:
+        raise SurveyError(f"edge margin {edge_margin_m * 1e3:.0f} mm must be in [0, half the {swath * 1e3:.0f} mm "
+                          "swath]", "edge_margin_mm")
+    offsets, _, spacing = strip_offsets((pts - c) @ wx, (pts - c) @ u, swath, overlap, _SAMPLE_M, edge_margin_m)
     c1 = (pts - c) @ a
     c1_min, c1_max = c1.min() - 0.5 * _SAMPLE_M, c1.max() + 0.5 * _SAMPLE_M
     x_s = float(footprint.stripe_offset_B(standoff_m)[0])  # stripe ahead of the body centre along x_B
-    lo, hi = c1_min - x_s - END_MARGIN_M, c1_max - x_s + END_MARGIN_M
+    lo, hi = c1_min - x_s - edge_margin_m, c1_max - x_s + edge_margin_m
     gaps: list[Gap] = []
     segments = []  # (name, p, tangent, C, cap)
     for k, off in enumerate(offsets):

@@ -2,7 +2,9 @@
 of a direction ("the top of this module between these two rings", on any mesh).
 
 Shared by the world (damage populations), the planner (surveys) and the inspection product
-(coverage of the region), so all three mean the same faces by the same words.
+(coverage of the region), so all three mean the same faces by the same words; :func:`exterior`
+tells the surface a sensor can reach from the faces inside another shell, for the planner's
+predicted coverage and the inspection's measured one alike.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ import math
 import numpy as np
 
 from evnav.geometry.shape import ShapeModel
+
+EMBEDDED_M = 0.02  # a region face with another face this close above it lies inside a shell (not surface)
 
 
 def region_faces(model: ShapeModel, box_min_T, box_max_T, normal_T=None, cone_deg: float = 90.0) -> np.ndarray:
@@ -33,3 +37,13 @@ def region_faces(model: ShapeModel, box_min_T, box_max_T, normal_T=None, cone_de
             raise ValueError(f"region normal_T must be a non-zero finite 3-vector, got {n.tolist()}")
         keep &= model.face_normals_T @ (n / norm) >= math.cos(math.radians(cone_deg)) - 1e-12
     return np.flatnonzero(keep)
+
+
+def exterior(model: ShapeModel, pts_T: np.ndarray, normals_T: np.ndarray, depth_m: float = EMBEDDED_M) -> np.ndarray:
+    """Mask of surface samples on the outside of the structure: no face within ``depth_m`` [m] along
+    their outward normal. A model built as overlapping closed shells (a seam strip or a handrail's
+    foot on the hull) has faces inside another shell that no sensor can see; they are not surface."""
+    if not len(pts_T):
+        return np.zeros(0, bool)
+    t, _, _ = model.cast_rays(pts_T + 1e-4 * normals_T, normals_T)
+    return t > depth_m

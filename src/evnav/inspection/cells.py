@@ -8,8 +8,12 @@ finds its cell by ``floor(cp / cell)`` of its closest model point, in O(1).
 
 The region's surface is sampled on a regular lattice in each face's plane (spacing ``cell / 4``, the
 lattice points inside the face, weighted so that each face's samples add up to its exact area; a face
-smaller than one lattice step is its centroid with its whole area). A cell's area is the sum of its
-samples' weights, its centre and normal their area-weighted means.
+smaller than one lattice step is its centroid with its whole area). Samples inside another shell of
+the model (the hull under a seam strip, a handrail's foot or a bolt head:
+:func:`evnav.geometry.region.exterior`) are not surface and are dropped, as the planner's predicted
+coverage drops them (docs/survey.md sec. 6): on survey-patch they are 5.2 % of the region's faces, which
+no sensor can see. A cell's area is the sum of its samples' weights, its centre and normal their
+area-weighted means.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from evnav.geometry.region import exterior
 from evnav.geometry.shape import ShapeModel
 
 SAMPLES_PER_CELL = 4  # lattice steps per cell edge
@@ -121,11 +126,14 @@ class CellGrid:
 
 
 def cell_grid(model: ShapeModel, faces: np.ndarray, size_m: float, box_T=None) -> CellGrid:
-    """The cells of ``faces`` at edge ``size_m`` [m]; with ``box_T = (lo, hi)`` only samples inside it."""
+    """The cells of ``faces`` at edge ``size_m`` [m], of their samples outside every other shell of the
+    model (module docstring); with ``box_T = (lo, hi)`` only samples inside it."""
     p, a, f = sample_faces(model, faces, size_m / SAMPLES_PER_CELL, box_T)
     if box_T is not None:
         inb = np.all((p >= box_T[0]) & (p <= box_T[1]), axis=1)
         p, a, f = p[inb], a[inb], f[inb]
+    out = exterior(model, p, model.face_normals_T[f])
+    p, a, f = p[out], a[out], f[out]
     ijk = voxel_keys(p, size_m)
     key, inv = np.unique(pack(ijk), return_inverse=True)
     m = len(key)
