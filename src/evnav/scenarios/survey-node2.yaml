@@ -4,7 +4,7 @@
 # model and (with the as-built deviation) the surface flown; no damage. `evnav plan survey-node2`
 # predicts the coverage that the flight's inspection product measures.
 name: survey-node2
-description: survey of a 0.8 m x 1.2 m band of the ISS Node 2 mesh's top at 0.6 m (11 strips, 876 s)
+description: survey of a 0.8 m x 1.2 m band of the ISS Node 2 mesh's top at 0.6 m (11 strips, 888 s)
 seed: 1
 duration_s: 900
 target:
