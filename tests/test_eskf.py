@@ -11,6 +11,7 @@
 """
 
 import math
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -744,3 +745,30 @@ def test_pose_update_skips_directions_wider_than_the_ambiguity_limit():
     narrow[0, 0] = 0.05**2
     x2, P2, rep = pose_update(x, narrow, fix, max_prior_sigma_m=0.1)
     assert rep["accepted"] and x2.p_O[0] > 1.005 and P2[0, 0] < narrow[0, 0]
+
+
+def test_acquired_fix_with_a_runaway_assembly_sensitivity_is_not_fused():
+    """An acquired fix passes the ambiguity guard, but a direction whose assembly sensitivity spreads
+    the prior's attitude error wider than max_prior_sigma_m is still not fused: the first-order
+    sensitivity of a weakly constrained direction (1.9 km/rad of pitch on bad-start seed 38 at
+    t = 14 s) would otherwise read as a precise pitch measurement. With the sensitivity a few cm/rad
+    the same fix is fused."""
+    x = nominal()
+    P0 = _P0()
+    P0[7, 7] = math.radians(2.0) ** 2  # pitch (dtheta_B y) 2 deg, as after a bad start
+    f = ek.ErrorStateEKF(x, P0, N, NOISE, prediction="imu", fix_error_pos_m=0.0, fix_error_att_rad=0.0)
+    info = np.zeros((6, 6))
+    info[2, 2] = 1e4  # one weak direction: z position, 10 mm
+    sens = np.zeros((6, 6))
+    sens[2, 4] = -1.9e3  # z of the fix per rad of pitch error of the prediction [m/rad]
+    fix = replace(_fix(x, np.zeros(6), info), sens=sens)
+    spread = abs(sens[2, 4]) * math.radians(2.0)  # 66 m of fix error from the prior's pitch alone
+    assert spread > f.update_kw["max_prior_sigma_m"]
+    rep = f.update_pose(fix, guard=False)
+    assert not rep.accepted and rep.reason.startswith("assembly sensitivity")
+    np.testing.assert_array_equal(f.P, P0)  # the prior kept exactly: pitch still 2 deg
+    # a sensitivity of 5 cm/rad spreads 1.7 mm: fused, the z position gets the information
+    g = ek.ErrorStateEKF(x, P0, N, NOISE, prediction="imu", fix_error_pos_m=0.0, fix_error_att_rad=0.0)
+    sens[2, 4] = 0.05
+    rep = g.update_pose(replace(fix, sens=sens), guard=False)
+    assert rep.accepted and g.P[2, 2] < P0[2, 2]

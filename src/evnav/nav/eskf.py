@@ -390,7 +390,8 @@ class ErrorStateEKF:
         ``guard=False`` skips the ambiguity guard (a fix whose ambiguity was resolved by acquisition)."""
         self._flush()
         kw = self.update_kw if guard else {**self.update_kw, "max_prior_sigma_m": np.inf}
-        self.x, self._P, rep, A = _pose_update(self.x, self._P, fix, **kw, b_fix=self.b_fix if self._b.size else None)
+        self.x, self._P, rep, A = _pose_update(self.x, self._P, fix, **kw, b_fix=self.b_fix if self._b.size else None,
+                                               max_sens_sigma_m=self.update_kw["max_prior_sigma_m"])  # kept when bypassed
         if A is not None:
             self._b = self._b + rep["dx"][self._B]
             self._s = self._s + rep["dx"][self._S]

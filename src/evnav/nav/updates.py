@@ -168,10 +168,17 @@ def pose_update(nominal: sd.NominalState, P: np.ndarray, fix: PoseFix, gate_prob
 
 
 def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_eig_min, info_rot_scale_m,
-                 max_prior_sigma_m=np.inf, b_fix=None, info_scale=1.0, prior_frac=0.0):
+                 max_prior_sigma_m=np.inf, b_fix=None, info_scale=1.0, prior_frac=0.0, max_sens_sigma_m=np.inf):
     """:func:`pose_update` that also returns the error map ``A`` of :func:`_kalman_update`. With
     ``b_fix`` (6,) the fix measures the pose plus the fix error ``IDX_FIX`` of that estimate (``P``
-    larger than 15x15; further states after them are not measured)."""
+    larger than 15x15; further states after them are not measured).
+
+    ``max_sens_sigma_m`` [m]: a direction along which the fix's assembly sensitivity ``fix.sens``
+    spreads the prior's velocity and attitude errors wider than this is not fused, whatever the
+    ambiguity guard: the sensitivity is a first-order model, and on a direction the points barely
+    constrain it is amplified by the inverse of their weak information (1.9 km/rad of pitch on
+    ``bad-start`` seed 38 at t = 14 s, where the prior's 2° make it 63 m), so the row would read as
+    a precise measurement of the attitude that the matcher never made (docs/navigation.md, sec. 4)."""
     p_fix, q_fix = _check_pose(fix.p_O, fix.q_OB)
     info = np.asarray(fix.info, dtype=float)
     if info.shape != (6, 6) or not np.all(np.isfinite(info)):
@@ -196,6 +203,14 @@ def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_ei
     if not narrow.any():
         return nominal, P, {**base, "nis": float("nan"), "dof": 0, "gate": float("nan"), "accepted": False,
                             "reason": "ambiguous: prior wider than max_prior_sigma_m in every observed direction"}, None
+    if fix.sens is not None and np.isfinite(max_sens_sigma_m):
+        US = U_t @ fix.sens  # the sensitivity's part of H, on [dv_O, dtheta_B]
+        H_s = np.zeros_like(H_k)
+        H_s[:, IDX_V], H_s[:, IDX_TH] = US[:, 0:3], US[:, 3:6]
+        narrow &= np.sqrt(np.einsum("ij,jk,ik->i", H_s, P, H_s)) <= max_sens_sigma_m
+        if not narrow.any():
+            return nominal, P, {**base, "nis": float("nan"), "dof": 0, "gate": float("nan"), "accepted": False,
+                                "reason": "assembly sensitivity wider than max_prior_sigma_m in every observed direction"}, None
     U_t, H_k, lam_k, prior_var = U_t[narrow], H_k[narrow], lam[keep][narrow], prior_var[narrow]
     R_floor = np.array([floor_pos_m**2] * 3 + [floor_att_rad**2] * 3)
     R_k = np.diag(1.0 / (info_scale * lam_k) + prior_frac**2 * prior_var) + (U_t * R_floor) @ U_t.T
