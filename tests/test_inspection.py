@@ -185,6 +185,22 @@ def test_damage_demo_simulated_and_replayed_give_the_same_product(tmp_path):
     assert rows(tmp_path / "rep" / "inspection" / "detections.csv") == rows(folder / "detections.csv")
 
 
+@pytest.mark.slow
+def test_survey_simulated_and_replayed_register_the_same_strips(tmp_path):
+    """survey-patch flown 180 s (into its third strip): the replay builds the plan's strip start times from
+    the recording's configuration, as the run does, and registers the same strips to the same product."""
+    from evnav.replay import replay
+    from evnav.sim.run import resolve_scenario, run
+
+    cfg = resolve_scenario("survey-patch", {"duration_s": 180.0, "recording.enabled": True})
+    ins = run(cfg, out_dir=tmp_path / "sim", report=False, plots=False).summary["inspection"]
+    assert ins["strips_registered_n"] >= 1 and ins["strips_n"] >= 2
+    rep = replay(tmp_path / "sim" / "recording.mcap", out_dir=tmp_path / "rep", plots=False, report=False)
+    for k in ("strips_n", "strips_registered_n", "strip_step_rms_mm", "strip_step_before_rms_mm", "coverage_pct",
+              "detections_n", "points_n"):
+        assert rep.summary["inspection"][k] == ins[k], k
+
+
 def test_ray_deviation_equals_the_closest_points_on_faces_and_edges():
     """Each point's own ray (from 0.6 m above, up to 40 deg off the normal) gives the exact closest
     point and signed deviation of the mesh (a box: faces, edges and corners), as ShapeModel.closest does

@@ -168,3 +168,12 @@ def test_plan_lists_the_sorties_and_simulate_refuses_a_split_survey(tmp_path):
               "--out", str(tmp_path / "s"))
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "splits into 3 sorties" in r.stderr
     assert not (tmp_path / "s").exists()
+
+
+def test_merged_strip_starts_shift_each_sortie_and_start_its_first_strip_with_it():
+    """Sorties of 100 s and 50 s: the second's strips move by 100 s and its first starts at 100 s (its
+    approach goes with it, not with the first sortie's last strip); a strip past a capped sortie's end is dropped."""
+    from evnav.sim.sorties import merged_strip_starts
+
+    assert merged_strip_starts([[10.0, 60.0, 120.0], [20.0, 40.0]], [100.0, 50.0]) == [10.0, 60.0, 100.0, 140.0]
+    assert merged_strip_starts([[10.0], [30.0]], [5.0, 50.0]) is None  # one strip reached: nothing to register

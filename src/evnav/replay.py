@@ -129,6 +129,20 @@ class _Onboard:
                                control_period_s=1.0 / cfg.control.rate_hz)
 
 
+def planned_strip_starts(cfg: ScenarioConfig, model) -> list[float] | None:
+    """The survey strip start times [s] of the scenario's plan, as :func:`evnav.sim.run.run` gives the
+    inspector: the plan is deterministic from the configuration (control is onboard), so the replay's
+    strips are registered as the flight's were. None without strip registration or strips."""
+    if not cfg.inspection.register_strips:
+        return None
+    from evnav.inspection.factory import strip_starts
+    from evnav.sim.build import laser_footprint, laser_rig, planned_path, sensor_mount
+
+    rig = laser_rig(cfg)
+    path, _ = planned_path(cfg, model, cfg.target.file is None, laser_footprint(rig, sensor_mount(rig)))
+    return strip_starts(getattr(path, "pieces", ()))
+
+
 def replay(path, scenario: str | None = None, overrides: dict | None = None, out_dir: Path | None = None, *,
            write: bool = True, plots: bool = True, report: bool = True) -> ReplayResult:
     """Replay the recording at ``path``; write config, time series, plots and summary to ``out_dir``,
@@ -174,7 +188,8 @@ def replay(path, scenario: str | None = None, overrides: dict | None = None, out
 
         rig = laser_rig(cfg)
         inspector = build_inspector(cfg.inspection, onboard.model, onboard.T_OT, onboard.T_BS,
-                                    (rig.range_min_m, rig.range_max_m), cfg.survey.region)
+                                    (rig.range_min_m, rig.range_max_m), cfg.survey.region,
+                                    planned_strip_starts(cfg, onboard.model))
 
     def read_state() -> NavState:
         st = nav.state()

@@ -18,10 +18,15 @@ def build_inspector(cfg, model: ShapeModel, T_OT, T_BS, rig_range_m: tuple[float
                      inspection_region(region_cfg), strip_starts_s)
 
 
-def strip_starts(pieces) -> list[float] | None:
+def strip_times(pieces) -> list[float]:
     """The start times [s] of a path's survey strips from its ``pieces`` ``(name, t_start, t_end)``
-    (:class:`evnav.control.path.LegPath`), None if it has fewer than two."""
-    s = [float(a) for n, a, _ in pieces if n.startswith("strip ")]
+    (:class:`evnav.control.path.LegPath`)."""
+    return [float(a) for n, a, _ in pieces if n.startswith("strip ")]
+
+
+def strip_starts(pieces) -> list[float] | None:
+    """:func:`strip_times`, None if the path has fewer than two strips (nothing to register)."""
+    s = strip_times(pieces)
     return s if len(s) > 1 else None
 
 

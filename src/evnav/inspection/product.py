@@ -166,8 +166,8 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
         "tested_area_m2": float(grid.area_m2[smooth].sum()),
     }
     if strips:
-        summary.update(strips_n=len(strips), strips_registered_n=sum(c.overlap_cells > 0 and c.offset_mm != 0.0
-                                                                     for c in strips),
+        summary.update(strips_n=len(strips), strips_registered_n=int(sum(c.overlap_cells > 0 and c.offset_mm != 0.0
+                                                                         for c in strips)),
                        strip_step_before_rms_mm=step_rms(strips, after=False), strip_step_rms_mm=step_rms(strips))
     return InspectionResult(grid, cm, asb, holes, found, pts, summary, strips)
 

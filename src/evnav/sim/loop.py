@@ -41,6 +41,7 @@ class Outcome:
     clearance_min_m: float  # smallest true distance to the as-built surface over every dynamics step [m]
     keepout_events: list  # the keep-out monitor's events (evnav.control.keepout.KeepoutEvent)
     inspection: object = None  # the inspection product (evnav.inspection.product.InspectionResult), if built
+    placed_points: object = None  # a sortie's placed points before strip registration (evnav survey merges them)
 
 
 def _in_dropout(t: float, dropouts) -> bool:

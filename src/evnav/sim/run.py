@@ -109,7 +109,7 @@ def run(cfg: ScenarioConfig, out_dir: Path | None = None, *, progress: bool = Fa
                 from evnav.inspection.files import write_points_npz
 
                 s_ins = summary["inspection"]
-                write_points_npz(tmp / "inspection" / "points.npz", outcome.inspection.points, s_ins["profiles_n"],
+                write_points_npz(tmp / "inspection" / "points.npz", outcome.placed_points, s_ins["profiles_n"],
                                  s_ins["profiles_unplaced"])
         if report:  # after the inspection product: the page embeds its maps
             write_report(tmp, log, summary, cfg, outcome.inspection)
@@ -174,6 +174,8 @@ def _fly(cfg: ScenarioConfig, progress: bool, tmp: Path | None):
     if inspector is not None:
         wall1 = time.perf_counter()
         outcome.inspection = inspector.finish()
+        if cfg.survey.sortie is not None:  # evnav survey registers the merged sorties' strips itself
+            outcome.placed_points = inspector.placer.points()
         summary["inspection"] = dict(outcome.inspection.summary, wall_time_s=time.perf_counter() - wall1)
         ctl = summary["control"]  # what the survey cost and how often it had to back off
         summary["inspection"].update(survey_time_s=float(cfg.duration_s), propellant_kg=ctl["propellant_kg"],

@@ -43,6 +43,7 @@ class SurveyResult:
 def sortie_configs(base: ScenarioConfig, model=None) -> tuple[dict[int, ScenarioConfig], dict[int, dict]]:
     """The config of every sortie of ``base``'s survey and what the plan says of each (time, propellant,
     strips); ``model`` the shape model (None: loaded from ``base``)."""
+    from evnav.inspection.factory import strip_times
     from evnav.sim.build import laser_footprint, laser_rig, sensor_mount, target_model
     from evnav.sim.plan import propellant_kg, survey_from_config
 
@@ -55,7 +56,8 @@ def sortie_configs(base: ScenarioConfig, model=None) -> tuple[dict[int, Scenario
         flown_s = min(float(base.duration_s), float(math.ceil(so.time_s)))
         cfgs[so.index] = override(base, {"survey.sortie": so.index, "duration_s": flown_s})
         planned[so.index] = {"time_s": so.time_s, "propellant_kg": propellant_kg(base, so.path), "strips": so.strips,
-                             "start_T": so.path.p_T[0].tolist(), "clearance_min_m": so.path.clearance_min_m}
+                             "start_T": so.path.p_T[0].tolist(), "clearance_min_m": so.path.clearance_min_m,
+                             "strip_starts_s": strip_times(so.path.pieces)}
     return cfgs, planned
 
 
@@ -100,7 +102,8 @@ def fly_survey(scenario: str | None, overrides: dict | None = None, *, out: Path
         product = None
         if not failed:
             product = merge_sorties(base, model, [folder.run_dir(k) for k in cfgs],
-                                    [float(summaries[k]["duration_s"]) for k in cfgs])
+                                    [float(summaries[k]["duration_s"]) for k in cfgs],
+                                    [planned[k]["strip_starts_s"] for k in cfgs])
             ins = dict(product.summary)
             ins.update(survey_time_s=sum(float(summaries[k]["duration_s"]) for k in cfgs),
                        propellant_kg=sum(summaries[k]["control"]["propellant_kg"] for k in cfgs),
@@ -119,9 +122,12 @@ def fly_survey(scenario: str | None, overrides: dict | None = None, *, out: Path
     return SurveyResult(folder.out, out_summary, [k for k in cfgs if done[k] is not None], failed, wall, product)
 
 
-def merge_sorties(cfg: ScenarioConfig, model, run_dirs: list[Path], durations_s: list[float]):
-    """One inspection product of the sorties' placed points (``run_dirs``' ``inspection/points.npz``),
-    each sortie's times shifted by the ``durations_s`` [s] of those before it."""
+def merge_sorties(cfg: ScenarioConfig, model, run_dirs: list[Path], durations_s: list[float],
+                  strip_starts_s: list[list[float]] | None = None):
+    """One inspection product of the sorties' placed points (``run_dirs``' ``inspection/points.npz``,
+    before strip registration), each sortie's times shifted by the ``durations_s`` [s] of those before it.
+    With ``strip_starts_s`` (each sortie's strip start times [s], its own clock) every strip is registered
+    to those before it, across sorties too, as if one vehicle had flown them all (:func:`merged_strip_starts`)."""
     from dataclasses import replace
 
     from evnav.inspection.factory import inspection_params, inspection_region
@@ -136,7 +142,24 @@ def merge_sorties(cfg: ScenarioConfig, model, run_dirs: list[Path], durations_s:
         n_prof, n_unpl, t0 = n_prof + n, n_unpl + u, t0 + dur
     rig = laser_rig(cfg)
     params = inspection_params(cfg.inspection, (rig.range_min_m, rig.range_max_m))
-    return build_product(model, params, inspection_region(cfg.survey.region), concat_points(parts), n_prof, n_unpl)
+    starts = None if strip_starts_s is None else merged_strip_starts(strip_starts_s, durations_s)
+    return build_product(model, params, inspection_region(cfg.survey.region), concat_points(parts), n_prof, n_unpl,
+                         starts)
+
+
+def merged_strip_starts(strip_starts_s: list[list[float]], durations_s: list[float]) -> list[float] | None:
+    """The strip start times [s] on the merged clock (each sortie's shifted by the ``durations_s`` [s] of
+    those before it); a later sortie's first strip starts at the sortie's start, so its approach goes with
+    its first strip, as in its own flight (:func:`evnav.inspection.strips.strip_labels`), not with the
+    sortie before. None with fewer than two strips."""
+    out, t0 = [], 0.0
+    for k, (starts, dur) in enumerate(zip(strip_starts_s, durations_s, strict=True)):
+        s = sorted(float(a) for a in starts)
+        if s and k > 0:
+            s[0] = 0.0
+        out += [t0 + a for a in s if a < dur]  # a strip the capped sortie never reached has no points
+        t0 += dur
+    return out if len(out) > 1 else None
 
 
 def _row(k: int, folder: CampaignFolder, planned: dict, summary: dict | None) -> dict:
