@@ -58,11 +58,10 @@ def assemble_scan(profiles: list[LaserProfile], poses: list, t_ref: float, p_ref
         if prof.t < t_prev:
             raise ValueError(f"assemble_scan: profile {k} time {prof.t!r} s is before the previous {t_prev!r} s")
         t_prev = prof.t
+        p_i, q_i = _pose(p_i, q_i, f"pose of profile {k}")
         pts_S = prof.pts_S
         if pts_S.shape[0] == 0:
-            _pose(p_i, q_i, f"pose of profile {k}")
             continue
-        p_i, q_i = _pose(p_i, q_i, f"pose of profile {k}")
         if not np.isfinite(pts_S).all():
             raise ValueError(f"assemble_scan: profile {k} (t={prof.t!r} s) has non-finite points")
         q = np.asarray(prof.quality, dtype=float)
