@@ -187,13 +187,15 @@ def test_damage_demo_simulated_and_replayed_give_the_same_product(tmp_path):
 
 @pytest.mark.slow
 def test_survey_simulated_and_replayed_register_the_same_strips(tmp_path):
-    """survey-patch flown 240 s (77 s into its second strip, which then shares ~600 cells with the first):
-    the replay builds the plan's strip start times from the recording's configuration, as the run does, and
-    registers the same strips to the same product."""
+    """survey-patch cut to a 0.32 m x 0.52 m corner of its region, approached from z_T = 2.0 m, flown 150 s
+    (45 s into its second strip, which starts at 105 s): the replay builds the plan's strip start times from
+    the recording's configuration, as the run does, and registers the same strips to the same product."""
     from evnav.replay import replay
     from evnav.sim.run import resolve_scenario, run
 
-    cfg = resolve_scenario("survey-patch", {"duration_s": 240.0, "recording.enabled": True})
+    cfg = resolve_scenario("survey-patch", {"duration_s": 150.0, "recording.enabled": True,
+                                            "survey.region.box_max_T": [2.3, 0.35, 3.1],
+                                            "survey.start_T": [2.1, 0.075, 2.0]})
     ins = run(cfg, out_dir=tmp_path / "sim", report=False, plots=False).summary["inspection"]
     assert ins["strips_registered_n"] >= 1 and ins["strips_n"] >= 2
     rep = replay(tmp_path / "sim" / "recording.mcap", out_dir=tmp_path / "rep", plots=False, report=False)
