@@ -41,7 +41,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from evnav import frames
-from evnav.nav.matching import MATCH_ROT_SCALE_M, MatchResult, match_scan, pose_difference, shifted
+from evnav.nav.matching import MATCH_ROT_SCALE_M, MatchResult, match_scan, match_scans, pose_difference, shifted
 from evnav.nav.shape import ShapeQueries
 
 _D = np.array([1.0, 1.0, 1.0, MATCH_ROT_SCALE_M, MATCH_ROT_SCALE_M, MATCH_ROT_SCALE_M])
@@ -228,10 +228,10 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
     # 2.-3. surface fit from each guess, coarse grid along the surface, then a finer one around its best cells
     starts: list = []
     n_hyp = 0
-    for m in guesses:
-        Tg = T0.copy()
+    fit_starts = [T0.copy() for _ in guesses]
+    for Tg, m in zip(fit_starts, guesses):
         Tg[:3, 3] += m * a0
-        fit = match_scan(model, pts, Tg, **{**kw, "reject_m": fit_gate_m})
+    for fit in match_scans(model, pts, fit_starts, **{**kw, "reject_m": fit_gate_m}):  # one query per iteration
         if fit.n_inliers == 0:
             continue
         for surface_only in (False, True):  # conditioned on all the fit observed, and on its surface part
@@ -269,7 +269,7 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
         if len(picked) == n_refine:
             break
     starts = picked
-    results = [r for r in (match_scan(model, pts, T, **kw) for T in starts) if r.n_inliers > 0]
+    results = [r for r in match_scans(model, pts, starts, **kw) if r.n_inliers > 0]
     if not results:
         return Acquisition(None, (), 0, n_hyp, "no guess converged")
     score, share, rms = fit_score(sight_offsets(model, pts, [r.T_TB for r in results], o_B), tau_m)

@@ -99,13 +99,7 @@ def pose_difference(T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
     return np.concatenate([T_b[:3, 3] - T_a[:3, 3], frames.log_so3(T_a[:3, :3].T @ T_b[:3, :3])])
 
 
-def _check_inputs(pts_B, T_TB0, weights):
-    pts = np.asarray(pts_B, dtype=float)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"pts_B must be (N, 3), got shape {pts.shape}")
-    bad = ~np.isfinite(pts).all(axis=1)
-    if bad.any():
-        raise ValueError(f"pts_B has {int(bad.sum())} non-finite rows (first at index {int(np.argmax(bad))})")
+def _check_transform(T_TB0) -> np.ndarray:
     T = np.asarray(T_TB0, dtype=float)
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise ValueError(f"T_TB0 must be a finite 4x4 transform, got shape {T.shape}")
@@ -113,20 +107,26 @@ def _check_inputs(pts_B, T_TB0, weights):
     ortho = float(np.abs(C.T @ C - np.eye(3)).max())
     if ortho > 1e-6 or np.linalg.det(C) < 0:
         raise ValueError(f"T_TB0 rotation is not a proper rotation (|CᵀC − I| = {ortho:.2e})")
+    return T
+
+
+def _check_inputs(pts_B, weights):
+    pts = np.asarray(pts_B, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"pts_B must be (N, 3), got shape {pts.shape}")
+    bad = ~np.isfinite(pts).all(axis=1)
+    if bad.any():
+        raise ValueError(f"pts_B has {int(bad.sum())} non-finite rows (first at index {int(np.argmax(bad))})")
     if weights is None:
         w = np.ones(pts.shape[0])
     else:
         w = np.asarray(weights, dtype=float)
         if w.shape != (pts.shape[0],) or not np.isfinite(w).all() or (w < 0).any():
             raise ValueError(f"weights must be ({pts.shape[0]},) finite and >= 0, got shape {w.shape}")
-    return pts, T, w
+    return pts, w
 
 
-def match_scan(model: ShapeQueries, pts_B, T_TB0, *, max_iter: int = 15, huber_m: float = 0.005, reject_m: float = 0.05,
-               sigma_m: float = 0.0005, min_points: int = 50, tol: float = 1e-7, weights=None,
-               rot_scale_m: float = MATCH_ROT_SCALE_M, min_eig: float = MIN_EIG, gate_k: float = 5.0,
-               shrink_below_m: float = 1e-3, view_origin_B=(0.0, 0.0, 0.0), min_cos_incidence: float = 0.1,
-               tol_sd: float = 0.1) -> MatchResult:
+def match_scan(model: ShapeQueries, pts_B, T_TB0, **kwargs) -> MatchResult:
     """Align body-frame points ``pts_B`` (N, 3) [m] to ``model`` starting from ``T_TB0`` (4×4).
 
     ``model.closest(pts_T) -> (cp_T, normals_T, dist)`` gives the exact closest model points, their
@@ -144,9 +144,23 @@ def match_scan(model: ShapeQueries, pts_B, T_TB0, *, max_iter: int = 15, huber_m
     [m, rotation scaled by ``rot_scale_m``] or below ``tol_sd`` standard deviations.
     ``info = JᵀWJ / sigma_m²`` at the solution on the solved directions (eq. M6; it treats point errors
     as independent). Raises ``ValueError`` for malformed input; too few points or inliers give
-    ``converged=False`` with the reason.
+    ``converged=False`` with the reason. The keywords are those of :func:`match_scans`.
     """
-    pts, T0, w_prior = _check_inputs(pts_B, T_TB0, weights)
+    return match_scans(model, pts_B, [T_TB0], **kwargs)[0]
+
+
+def match_scans(model: ShapeQueries, pts_B, starts, *, max_iter: int = 15, huber_m: float = 0.005,
+                reject_m: float = 0.05, sigma_m: float = 0.0005, min_points: int = 50, tol: float = 1e-7, weights=None,
+                rot_scale_m: float = MATCH_ROT_SCALE_M, min_eig: float = MIN_EIG, gate_k: float = 5.0,
+                shrink_below_m: float = 1e-3, view_origin_B=(0.0, 0.0, 0.0), min_cos_incidence: float = 0.1,
+                tol_sd: float = 0.1) -> list[MatchResult]:
+    """:func:`match_scan` of the same points from each pose of ``starts`` (4x4 each), in lockstep:
+    every iteration asks the model once for the closest points of all the matches still running
+    (stacked, the answers split back), so that ``k`` matches cost one query per iteration, not ``k``.
+    Each result equals its own :func:`match_scan` bit for bit (a closest point does not depend on
+    the other points of its query; every other operation is per match)."""
+    pts, w_prior = _check_inputs(pts_B, weights)
+    T0s = [_check_transform(T) for T in starts]
     for name, v in (("huber_m", huber_m), ("reject_m", reject_m), ("sigma_m", sigma_m), ("tol", tol),
                     ("rot_scale_m", rot_scale_m), ("min_eig", min_eig)):
         if not (np.isfinite(v) and v > 0):
@@ -159,10 +173,34 @@ def match_scan(model: ShapeQueries, pts_B, T_TB0, *, max_iter: int = 15, huber_m
         raise ValueError(f"view_origin_B must be finite with shape (3,) or ({n_pts}, 3), got {o_B.shape}")
     use = w_prior > 0
     if int(use.sum()) < min_points:
-        return _failed(T0, n_pts, 0, f"too few points: {int(use.sum())} < min_points {min_points}")
+        return [_failed(T0, n_pts, 0, f"too few points: {int(use.sum())} < min_points {min_points}") for T0 in T0s]
     pts, w_prior = pts[use], w_prior[use]
     if o_B.ndim == 2:
         o_B = o_B[use]
+    opts = (max_iter, huber_m, reject_m, sigma_m, min_points, tol, rot_scale_m, min_eig, gate_k, shrink_below_m,
+            min_cos_incidence, tol_sd)
+    runs = [_solve(pts, w_prior, o_B, T0, n_pts, *opts) for T0 in T0s]
+    out: list = [None] * len(runs)
+    asks = {i: next(g) for i, g in enumerate(runs)}  # every match asks at its first iteration
+    while asks:
+        ids = list(asks)
+        q = asks[ids[0]] if len(ids) == 1 else np.concatenate([asks[i] for i in ids])
+        cp_T, n_T, dist = model.closest(q)
+        cp_T, n_T, dist = np.asarray(cp_T, float), np.asarray(n_T, float), np.asarray(dist, float)
+        for k, i in enumerate(ids):
+            sl = slice(k * pts.shape[0], (k + 1) * pts.shape[0])
+            try:
+                asks[i] = runs[i].send((cp_T[sl], n_T[sl], dist[sl]))
+            except StopIteration as done:
+                out[i] = done.value
+                del asks[i]
+    return out
+
+
+def _solve(pts, w_prior, o_B, T0, n_pts, max_iter, huber_m, reject_m, sigma_m, min_points, tol, rot_scale_m,
+           min_eig, gate_k, shrink_below_m, min_cos_incidence, tol_sd):
+    """One match (docs/matching.md) as a generator: it yields the points [m, T] whose closest points
+    it needs, is sent ``(cp_T, n_T, dist)`` back, and returns its :class:`MatchResult`."""
     C, p = T0[:3, :3].copy(), T0[:3, 3].copy()
     L = rot_scale_m
     scale = np.array([1.0, 1.0, 1.0, 1.0 / L, 1.0 / L, 1.0 / L])
@@ -171,10 +209,9 @@ def match_scan(model: ShapeQueries, pts_B, T_TB0, *, max_iter: int = 15, huber_m
     dy_prev, damp = np.zeros(6), 1.0
     for it in range(1, max_iter + 1):
         q_T = pts @ C.T + p
-        cp_T, n_T, dist = model.closest(q_T)
-        cp_T, n_T = np.asarray(cp_T, float), np.asarray(n_T, float)
+        cp_T, n_T, dist = yield q_T
         r, J = _residual_jacobian(pts, q_T, C, cp_T, n_T)
-        inl = np.asarray(dist, float) <= gate
+        inl = dist <= gate
         if fine and min_cos_incidence > 0:
             los = (o_B @ C.T + p) - cp_T  # from the closest point toward the sensor
             cos_inc = np.einsum("ij,ij->i", n_T, los) / np.maximum(np.linalg.norm(los, axis=1), 1e-12)

@@ -29,7 +29,7 @@ from dataclasses import replace
 import numpy as np
 
 from evnav.nav.acquire import surface_scores
-from evnav.nav.matching import MATCH_ROT_SCALE_M, MatchResult, match_scan, pose_difference, shifted
+from evnav.nav.matching import MATCH_ROT_SCALE_M, MatchResult, match_scans, pose_difference, shifted
 from evnav.nav.shape import ShapeQueries
 from evnav.nav.updates import INFO_ROT_SCALE_M, scaled_directions
 
@@ -44,7 +44,7 @@ def verify_match(model: ShapeQueries, pts_B: np.ndarray, T_prior: np.ndarray, re
     ``P_T`` (6x6) the prior covariance of ``[dp_T, dtheta_B]``; directions as in the pose update
     (``info_rot_scale_m`` [m], ``info_eig_min`` [1/m^2]). ``report``:
     ``checked``, ``dropped`` and ``scored`` (numbers of directions; ``scored``: kept by the score)
-    and ``matches`` (extra matches run).
+    and ``matches`` (extra matches run: two per direction checked, all in one batch).
 
     ``max_shift_m`` [m] caps each start's shift (an acquired pick is checked from the pick itself
     moved by at most the tracking matcher's basin); ``min_pull`` [-] is the share of the shift the
@@ -73,6 +73,7 @@ def verify_match(model: ShapeQueries, pts_B: np.ndarray, T_prior: np.ndarray, re
     info = result.info.copy()
     report = {"checked": 0, "dropped": 0, "scored": 0, "matches": 0}
     o_B = np.asarray((match_kwargs or {}).get("view_origin_B", np.zeros(3)), dtype=float).reshape(-1, 3).mean(axis=0)
+    checks = []  # (lambda, u, tol, its two starts) of each direction to check
     for lk, v in zip(lam, V.T):
         if lk < info_eig_min:
             continue
@@ -81,19 +82,19 @@ def verify_match(model: ShapeQueries, pts_B: np.ndarray, T_prior: np.ndarray, re
         sig_p = float(np.sqrt(u @ Pu))
         if not sig_p > min_sigma_m:
             continue
-        report["checked"] += 1
         shift = min(k * sig_p, max_shift_m)
         tol = max(tol_m, 3.0 / np.sqrt(lk))
         if min_pull > 0.0:
             tol = min(tol, (1.0 - min_pull) * shift)
-        agree = True
         starts = [shifted(T_prior, sign * (shift / (k * sig_p)) * k * Pu / sig_p) for sign in (1.0, -1.0)]
-        for T0 in starts:  # u·dx = ±shift; exactly ±k Pu/σ_p uncapped
-            alt = match_scan(model, pts_B, T0, **(match_kwargs or {}))
-            report["matches"] += 1
-            if not (alt.converged and abs(u @ pose_difference(result.T_TB, alt.T_TB)) <= tol):
-                agree = False
-                break
+        checks.append((lk, u, tol, starts))  # u·dx = ±shift; exactly ±k Pu/σ_p uncapped
+    # every start matched at once, one closest-point query per iteration for all (issue 12 sec. 1);
+    # the second start of a direction whose first fails is matched too, and not looked at
+    alts = match_scans(model, pts_B, [T0 for *_, starts in checks for T0 in starts], **(match_kwargs or {}))
+    report["checked"], report["matches"] = len(checks), len(alts)
+    for j, (lk, u, tol, starts) in enumerate(checks):
+        agree = all(alt.converged and abs(u @ pose_difference(result.T_TB, alt.T_TB)) <= tol
+                    for alt in alts[2 * j: 2 * j + 2])
         if not agree and score_margin > 0.0:  # the points tell the shifted poses apart: a rail's edge
             sc = surface_scores(model, pts_B, [result.T_TB] + starts, o_B, score_tau_m, set_back=False)[0]
             agree = bool(min(sc[1], sc[2]) >= sc[0] + score_margin)
