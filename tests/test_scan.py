@@ -103,3 +103,33 @@ def test_bad_input():
         assemble_scan([good], [ref], 0.0, *ref, np.eye(3))
     with pytest.raises(ValueError, match="max_points"):
         assemble_scan([good], [ref], 0.0, *ref, np.eye(4), max_points=0)
+
+
+def test_subset_picked_before_the_transform_is_the_strided_subset_of_the_whole_scan():
+    """``max_points`` alone picks indices ``(k n) // max_points`` of the whole scan's points (zero
+    quality dropped) before transforming only those: the same points, weights and times as
+    transforming every point by eq. S1-S2 and striding afterwards."""
+    rng = np.random.default_rng(2)
+    times = np.arange(12) / 12.0
+    profiles = []
+    for p in make_profiles([rng.uniform(-1, 1, (97, 3)) + [0, 0, 2.6] for _ in times], times):
+        q = p.quality.copy()
+        q[rng.random(q.size) < 0.2] = 0.0  # some points of every profile dropped
+        profiles.append(LaserProfile(t=p.t, pts_S=p.pts_S, quality=q, pixel_v=p.pixel_v))
+    poses = [truth(t) for t in times]
+    p_ref, q_ref = truth(0.4)
+    C_BO = frames.quat_to_dcm(q_ref).T
+    whole, w_whole, t_whole = [], [], []
+    for prof, (p, q) in zip(profiles, poses):  # eq. S1-S2 point by point
+        good = prof.quality > 0
+        pts_O = p + (prof.pts_S[good] @ T_BS[:3, :3].T + T_BS[:3, 3]) @ frames.quat_to_dcm(q).T
+        whole.append((pts_O - p_ref) @ C_BO.T)
+        w_whole.append(prof.quality[good])
+        t_whole.append(np.full(good.sum(), prof.t))
+    whole, w_whole, t_whole = np.concatenate(whole), np.concatenate(w_whole), np.concatenate(t_whole)
+    n = len(whole)
+    for m in (1, 250, n - 1, n, n + 5):
+        pts, w, t = assemble_scan(profiles, poses, 0.4, p_ref, q_ref, T_BS, max_points=m, with_times=True)
+        idx = (np.arange(min(m, n)) * n) // min(m, n)
+        np.testing.assert_allclose(pts, whole[idx], rtol=0, atol=1e-12)
+        assert np.array_equal(w, w_whole[idx]) and np.array_equal(t, t_whole[idx])

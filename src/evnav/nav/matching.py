@@ -85,8 +85,7 @@ def _median(a: np.ndarray) -> float:
 
 def huber_weights(r: np.ndarray, huber_m: float) -> np.ndarray:
     """Huber IRLS weights of residuals ``r`` [m]: 1 within ``huber_m`` [m], ``huber_m / |r|`` beyond."""
-    a = np.abs(r)
-    return np.where(a <= huber_m, 1.0, huber_m / np.maximum(a, huber_m))
+    return huber_m / np.maximum(np.abs(r), huber_m)  # within huber_m: huber_m / huber_m, exactly 1
 
 
 def shifted(T_TB: np.ndarray, dx: np.ndarray) -> np.ndarray:
@@ -239,15 +238,15 @@ def _solve(pts, w_prior, o_B, T0, n_pts, max_iter, huber_m, reject_m, sigma_m, m
         step_sd = float(np.sqrt(max(dy @ H @ dy, 0.0))) / sigma_m  # the step in standard deviations
         p = p + dy[:3]
         C = C @ frames.exp_so3(dy[3:] / L)
-        r_in = r[inl]
         if size >= shrink_below_m:
             continue
-        new_gate = min(gate, max(4.0 * sigma_m, gate_k * _MAD_TO_SIGMA * _median(np.abs(r_in))))
+        new_gate = min(gate, max(4.0 * sigma_m, gate_k * _MAD_TO_SIGMA * _median(np.abs(r[inl]))))
         settled = fine and new_gate >= 0.95 * gate  # the fine phase has run and the gate moved < 5 %
         gate, fine = new_gate, True
         if settled and (size < tol or step_sd < tol_sd):
             converged, reason = True, "ok"
             break
+    r_in = r[inl]  # the last iteration's inliers
     if not converged:
         reason = f"max_iter {max_iter} reached (last step {size:.1e} m, {step_sd:.2f} sd)"
     # points and body origin far from where the initial guess put them: the match left the basin

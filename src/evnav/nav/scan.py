@@ -39,7 +39,8 @@ def assemble_scan(profiles: list[LaserProfile], poses: list, t_ref: float, p_ref
     predicted pose at ``t_ref``; ``T_BS`` the sensor mount. Eq. S1–S2 in one product per profile:
     ``pts_Bref = R_i pts_S + t_i`` with ``R_i = C_BO(t_ref) C_OB(t_i) C_BS``. Weights are the profiles'
     stripe quality; points of zero quality are dropped. ``voxel_m`` keeps the first point of each cubic
-    voxel; ``max_points`` then keeps an evenly strided subset (uniform over the scan's time order).
+    voxel; ``max_points`` then keeps an evenly strided subset (uniform over the scan's time order;
+    without ``voxel_m`` it is picked first and only its points are transformed).
     Raises ``ValueError`` on mismatched lengths, times going backwards or non-finite values.
     """
     if len(profiles) != len(poses):
@@ -50,9 +51,13 @@ def assemble_scan(profiles: list[LaserProfile], poses: list, t_ref: float, p_ref
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise ValueError(f"assemble_scan: T_BS must be a finite 4x4 transform, got shape {T.shape}")
     p_ref, q_ref = _pose(p_ref_O, q_ref_OB, "reference pose")
+    if voxel_m is not None and not (np.isfinite(voxel_m) and voxel_m > 0):
+        raise ValueError(f"assemble_scan: voxel_m must be > 0, got {voxel_m!r}")
+    if max_points is not None and max_points < 1:
+        raise ValueError(f"assemble_scan: max_points must be >= 1, got {max_points!r}")
     C_BO_ref = frames.quat_to_dcm(q_ref).T
     C_BS, p_BS = T[:3, :3], T[:3, 3]
-    chunks, wts, times = [], [], []
+    parts = []  # per profile: its kept points (S), their weights, R_i, t_i, its time
     t_prev = -np.inf
     for k, (prof, (p_i, q_i)) in enumerate(zip(profiles, poses)):
         if prof.t < t_prev:
@@ -71,30 +76,30 @@ def assemble_scan(profiles: list[LaserProfile], poses: list, t_ref: float, p_ref
         R = C_BOi @ C_BS  # eq. S1-S2
         t = C_BOi @ p_BS + C_BO_ref @ (p_i - p_ref)
         good = q > 0
-        if good.all():  # every point kept (the usual case): no gathered copies
-            chunks.append(np.ascontiguousarray(pts_S) @ R.T + t)
-            wts.append(q)
-        else:
-            chunks.append(pts_S[good] @ R.T + t)
-            wts.append(q[good])
-        times.append(np.full(chunks[-1].shape[0], float(prof.t)))
-    if not chunks:
+        # every point kept (the usual case): no gathered copies
+        parts.append((pts_S, q, R, t, float(prof.t)) if good.all() else (pts_S[good], q[good], R, t, float(prof.t)))
+    if not parts:
         return (np.zeros((0, 3)), np.zeros(0)) + ((np.zeros(0),) if with_times else ())
-    pts, w, tp = np.concatenate(chunks), np.concatenate(wts), np.concatenate(times)
+    n = sum(P.shape[0] for P, *_ in parts)
+    if voxel_m is None and max_points is not None and n > max_points:
+        # the evenly strided subset picked before the transform: only the kept points are moved
+        idx = (np.arange(max_points) * n) // max_points
+        ends = np.cumsum([P.shape[0] for P, *_ in parts])
+        cut = np.searchsorted(idx, np.r_[0, ends])
+        parts = [(P[idx[a:b] - (e - P.shape[0])], W[idx[a:b] - (e - P.shape[0])], R, t, tp)
+                 for (P, W, R, t, tp), a, b, e in zip(parts, cut[:-1], cut[1:], ends)]
+        max_points = None
+    pts = np.concatenate([np.ascontiguousarray(P) @ R.T + t for P, _, R, t, _ in parts])
+    w = np.concatenate([W for _, W, *_ in parts])
+    tp = np.concatenate([np.full(P.shape[0], tt) for P, *_, tt in parts])
     if voxel_m is not None:
-        if not (np.isfinite(voxel_m) and voxel_m > 0):
-            raise ValueError(f"assemble_scan: voxel_m must be > 0, got {voxel_m!r}")
         keys = np.floor(pts / voxel_m).astype(np.int64)
         _, first = np.unique(keys, axis=0, return_index=True)
         first.sort()
         pts, w, tp = pts[first], w[first], tp[first]
-    if max_points is not None:
-        if max_points < 1:
-            raise ValueError(f"assemble_scan: max_points must be >= 1, got {max_points!r}")
-        n = pts.shape[0]
-        if n > max_points:
-            idx = (np.arange(max_points) * n) // max_points
-            pts, w, tp = pts[idx], w[idx], tp[idx]
+    if max_points is not None and pts.shape[0] > max_points:
+        idx = (np.arange(max_points) * pts.shape[0]) // max_points
+        pts, w, tp = pts[idx], w[idx], tp[idx]
     return (pts, w, tp) if with_times else (pts, w)
 
 
