@@ -9,8 +9,9 @@ navigator is fed those inputs ``repeats`` times and each kind is timed (process 
 ``--save FILE`` writes the states read (``.npz``); ``--check FILE`` compares them bit for bit with
 a file written by another version of the code (run that version with its ``src`` on ``PYTHONPATH``).
 
-Usage: ``python benchmarks/bench_onboard.py [seconds] [repeats] [--save FILE | --check FILE]``
-(default 60 s, 3 runs).
+Usage: ``python benchmarks/bench_onboard.py [seconds] [repeats] [--save FILE | --check FILE]
+[--set section.key=value ...]`` (default 60 s, 3 runs; ``--set`` as on the command line, e.g.
+``--set nav.max_scan_points=1000``).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import time
 
 import numpy as np
 
-from evnav.config import parse_config
+from evnav.config import override, parse_config, parse_sets
 from evnav.sim import loop
 from evnav.sim.build import build
 from evnav.threads import limit_threads
@@ -68,10 +69,12 @@ NAMES = {"imu": "on_imu (prediction, landing fixes)", "cmd": "on_command (accele
          "prof": "on_profile (scan windows)", "state": "state() reads"}
 
 
-def measure(seconds: float = 60.0, repeats: int = 3) -> tuple[dict[str, float], list]:
-    """``({input: CPU ms per simulated second (median of repeats)}, the states of the last run)``."""
+def measure(seconds: float = 60.0, repeats: int = 3, sets: tuple[str, ...] = ()) -> tuple[dict[str, float], list]:
+    """``({input: CPU ms per simulated second (median of repeats)}, the states of the last run)``;
+    ``sets`` settings ``section.key=value`` on top of the default mission."""
     limit_threads(1)
     cfg = parse_config({"duration_s": seconds, "seed": 1})
+    cfg = override(cfg, parse_sets(list(sets))) if sets else cfg
     tap = _Tap()
     loop.closed_loop(build(cfg), seconds, tap=tap)
     runs = [_fly(cfg, tap.events) for _ in range(repeats)]
@@ -96,13 +99,17 @@ def _arrays(states) -> dict[str, np.ndarray]:
 
 if __name__ == "__main__":
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
-    opts = {}
+    opts, sets = {}, []
     for flag in ("--save", "--check"):
         if flag in sys.argv:
             opts[flag] = sys.argv[sys.argv.index(flag) + 1]
             args.remove(opts[flag])
+    for i, a in enumerate(sys.argv):
+        if a == "--set":
+            sets.append(sys.argv[i + 1])
+            args.remove(sys.argv[i + 1])
     secs, reps = (float(args[0]) if args else 60.0), (int(args[1]) if len(args) > 1 else 3)
-    med, states = measure(secs, reps)
+    med, states = measure(secs, reps, tuple(sets))
     for k, v in med.items():
         print(f"{NAMES[k]:38s} {v:8.2f} ms/sim-s")
     total = sum(med.values())
