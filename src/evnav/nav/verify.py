@@ -44,7 +44,7 @@ def verify_match(model: ShapeQueries, pts_B: np.ndarray, T_prior: np.ndarray, re
     ``P_T`` (6x6) the prior covariance of ``[dp_T, dtheta_B]``; directions as in the pose update
     (``info_rot_scale_m`` [m], ``info_eig_min`` [1/m^2]). ``report``:
     ``checked``, ``dropped`` and ``scored`` (numbers of directions; ``scored``: kept by the score)
-    and ``matches`` (extra matches run: two per direction checked, all in one batch).
+    and ``matches`` (extra matches run).
 
     ``max_shift_m`` [m] caps each start's shift (an acquired pick is checked from the pick itself
     moved by at most the tracking matcher's basin); ``min_pull`` [-] is the share of the shift the
@@ -88,13 +88,20 @@ def verify_match(model: ShapeQueries, pts_B: np.ndarray, T_prior: np.ndarray, re
             tol = min(tol, (1.0 - min_pull) * shift)
         starts = [shifted(T_prior, sign * (shift / (k * sig_p)) * k * Pu / sig_p) for sign in (1.0, -1.0)]
         checks.append((lk, u, tol, starts))  # u·dx = ±shift; exactly ±k Pu/σ_p uncapped
-    # every start matched at once, one closest-point query per iteration for all (issue 12 sec. 1);
-    # the second start of a direction whose first fails is matched too, and not looked at
-    alts = match_scans(model, pts_B, [T0 for *_, starts in checks for T0 in starts], **(match_kwargs or {}))
-    report["checked"], report["matches"] = len(checks), len(alts)
+    # the starts matched together, one closest-point query per iteration for all (issue 12 sec. 1): the
+    # first start of every direction, then the second of those the first agreed on (as one by one)
+    def matched(starts: list) -> list:
+        return match_scans(model, pts_B, starts, **(match_kwargs or {})) if starts else []
+
+    def agrees(alt, u, tol) -> bool:
+        return bool(alt.converged and abs(u @ pose_difference(result.T_TB, alt.T_TB)) <= tol)
+
+    first = [agrees(alt, u, tol) for alt, (_, u, tol, _) in zip(matched([c[3][0] for c in checks]), checks)]
+    again = [j for j, ok in enumerate(first) if ok]
+    second = dict(zip(again, matched([checks[j][3][1] for j in again])))
+    report["checked"], report["matches"] = len(checks), len(checks) + len(again)
     for j, (lk, u, tol, starts) in enumerate(checks):
-        agree = all(alt.converged and abs(u @ pose_difference(result.T_TB, alt.T_TB)) <= tol
-                    for alt in alts[2 * j: 2 * j + 2])
+        agree = first[j] and agrees(second[j], u, tol)
         if not agree and score_margin > 0.0:  # the points tell the shifted poses apart: a rail's edge
             sc = surface_scores(model, pts_B, [result.T_TB] + starts, o_B, score_tau_m, set_back=False)[0]
             agree = bool(min(sc[1], sc[2]) >= sc[0] + score_margin)
