@@ -91,7 +91,7 @@ def test_nav_constructor_defaults_are_what_simulate_flies(flown):
     assert flown_ekf.prediction == "thrust" and flown_ekf.cov_every == 10
     assert flown_ekf.update_kw == {"gate_prob": 0.9999, "floor_pos_m": 0.5e-3, "floor_att_rad": math.radians(0.3),
                                    "info_eig_min": 100.0, "info_rot_scale_m": 0.5, "max_prior_sigma_m": 0.1,
-                                   "info_scale": 0.01, "prior_frac": 0.3}
+                                   "info_scale": 0.04, "prior_frac": 0.3}
     assert flown_ekf.noise.thrust_frac_sigma == 0.015 and flown_ekf.noise.thrust_corr_s == 0.1
     assert flown_ekf.fix_error == (2e-3, math.radians(0.3), 0.5, 1)
     assert np.allclose(np.sqrt(np.diag(flown_ekf.P_thrust_scale)), 0.02, rtol=1e-15, atol=0.0)
@@ -101,7 +101,7 @@ def test_nav_constructor_defaults_are_what_simulate_flies(flown):
     assert (m["sigma_m"], m["min_eig"], m["min_cos_incidence"]) == (0.5e-3, 0.02, 0.0)
     assert np.array_equal(m["view_origin_B"], s.T_BS[:3, 3])
     assert s.navigator.acquire_kwargs == {"pin_sigma_m": 0.015}
-    assert (s.navigator.max_scan_points, s.navigator.min_scan_points, s.navigator.verify_sigma_m) == (1000, 200, 0.003)
+    assert (s.navigator.max_scan_points, s.navigator.min_scan_points, s.navigator.verify_sigma_m) == (250, 200, 0.003)
 
 
 def test_imu_prediction_has_no_thrust_scale_states_by_default(flown):

@@ -248,7 +248,9 @@ class NavConfig(_Model):
                     "points worsens by this on both sides (a rail's edge; 0: dropped) [-]",
     )
     max_scan_points: Int = Field(
-        1000, ge=100, le=200000, json_schema_extra=EXPERT, description="points of a scan kept for the match (subsampled) [-]",
+        250, ge=100, le=200000, json_schema_extra=EXPERT,
+        description="points of a scan kept for the match (subsampled; 250 lose nothing measurable against 1000 with "
+                    "fix_info_scale 4x, docs/results.md sec. 5.1) [-]",
     )
     min_scan_points: Int = Field(
         200, ge=10, le=200000, json_schema_extra=EXPERT, description="fewer points in a scan: no surface in view, no match [-]",
@@ -266,7 +268,8 @@ class NavConfig(_Model):
         0.3, ge=0.0, le=10.0, json_schema_extra=EXPERT, description="the same for the attitude [deg]",
     )
     fix_info_scale: Float = Field(
-        0.01, gt=0.0, le=1.0, json_schema_extra=EXPERT, description="share of the point information a fix keeps [-]",
+        0.04, gt=0.0, le=1.0, json_schema_extra=EXPERT,
+        description="share of the point information a fix keeps (0.04 of 250 points: 0.01 of 1000) [-]",
     )
     fix_prior_frac: Float = Field(
         0.3, ge=0.0, le=1.0, json_schema_extra=EXPERT,

@@ -98,7 +98,7 @@ class ErrorStateEKF:
 
     The defaults are the shipped configuration (:class:`evnav.config.NavConfig`, which
     :func:`evnav.nav.factory.build_ekf` unpacks): the thrust prediction, floors 0.5 mm and 0.3°, fix
-    error 2 mm and 0.3° over 0.5 m, 1 % of the point information, 30 % of the prior, the 0.1 m
+    error 2 mm and 0.3° over 0.5 m, 4 % of the point information (of 250 points), 30 % of the prior, the 0.1 m
     ambiguity guard. ``info_eig_min`` [1/m^2] and ``info_rot_scale_m`` [m] are no settings: they define
     which directions of a fix count as measured (100 m^-2: a 0.1 m sigma) in the matcher's units. The
     pure functions (:func:`pose_update`) keep the textbook defaults (full information, no prior
@@ -111,7 +111,7 @@ class ErrorStateEKF:
                  info_rot_scale_m: float = INFO_ROT_SCALE_M,
                  max_prior_sigma_m: float = 0.1, fix_error_pos_m: float = 2e-3,
                  fix_error_att_rad: float = math.radians(0.3), fix_error_length_m: float = 0.5, fix_error_order: int = 1,
-                 info_scale: float = 0.01, prior_frac: float = 0.3, n_thrusters: int = 0,
+                 info_scale: float = 0.04, prior_frac: float = 0.3, n_thrusters: int = 0,
                  thrust_scale_sigma: float | None = None):
         check_nominal(nominal)
         P0 = np.array(P0, dtype=float)

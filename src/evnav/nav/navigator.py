@@ -81,7 +81,7 @@ class Navigator:
         thrust_model: ThrustModel | None = None,
         *,
         scan_window_s: float = 1.0,
-        max_scan_points: int = 1000,
+        max_scan_points: int = 250,
         min_scan_points: int = 200,
         match_kwargs: dict | None = None,
         lost_sigma_m: float = 0.10,
