@@ -135,7 +135,7 @@ class ShapeModel:
         miss = ids == _MISS_ID
         tri = ids.astype(np.int64)
         tri[miss] = 0
-        normals = self.face_normals_T[tri]
+        normals = self.face_normals_T.take(tri, axis=0)  # (take: several times cheaper than fancy indexing)
         normals[miss] = np.nan
         tri[miss] = -1
         t[miss] = np.inf
@@ -145,8 +145,9 @@ class ShapeModel:
         """Open3D's first hits of the rays from ``o`` along ``d / length`` (float64 arrays; the rays are
         rounded to float32 after shifting and dividing in float64)."""
         rays = np.empty((len(o), 6), dtype=np.float32)
-        np.subtract(o, self._c_T, out=rays[:, :3], casting="unsafe")
-        np.divide(d, length[:, None], out=rays[:, 3:], casting="unsafe")
+        for j in range(3):  # column by column: an (N, 3) broadcast into float32 costs several times more
+            np.subtract(o[:, j], self._c_T[j], out=rays[:, j], casting="unsafe")
+            np.divide(d[:, j], length, out=rays[:, 3 + j], casting="unsafe")
         return self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=_threads(len(o)))
 
     def closest(self, pts_T, *, with_ids: bool = False) -> tuple[np.ndarray, ...]:

@@ -206,8 +206,8 @@ class LaserRig:
         p = np.asarray(pts_S, dtype=float).reshape(-1, 3)
         pc = (p - self.camera_centre_S) @ self.C_SC  # rows: C components
         z = pc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = np.where(z > 0, self.f_px / z, np.nan)
+        front = z > 0
+        inv = self.f_px / z if front.all() else np.divide(self.f_px, z, out=np.full(len(z), np.nan), where=front)
         return self.cu + pc[:, 0] * inv, self.cv + pc[:, 1] * inv
 
     def triangulate(self, u, v):
@@ -222,13 +222,15 @@ class LaserRig:
         dy = R[1, 1] * yc
         dz = R[2, 0] * xc + R[2, 2]
         c = self.camera_centre_S
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(dx < 0, -c[0] / dx, np.nan)
+        cut = dx < 0
+        t = -c[0] / dx if cut.all() else np.divide(-c[0], dx, out=np.full(u.size, np.nan), where=cut)
         out = np.empty((u.size, 3))
         out[:, 0] = 0.0
-        out[:, 1] = t * dy
-        out[:, 2] = c[2] + t * dz
-        out[np.isnan(t)] = np.nan
+        np.multiply(t, dy, out=out[:, 1])
+        np.add(c[2], t * dz, out=out[:, 2])
+        miss = np.isnan(t)
+        if miss.any():
+            out[miss] = np.nan
         return out
 
     @cached_property
@@ -287,20 +289,26 @@ def simulate_profile(rig: LaserRig, T_TS, scene, stripe_noise_px: float, rng: np
 
 def simulate_profiles(rig: LaserRig, T_TS_list, scene, stripe_noise_px: float, rng: np.random.Generator,
                       times) -> list[LaserProfile]:
-    """:func:`simulate_profile` for several sensor poses at once (one ray cast for all of them)."""
+    """:func:`simulate_profile` for several sensor poses at once (one ray cast for all of them).
+
+    Rows are gathered with ``take``/``compress`` and the per-point arithmetic runs column by column:
+    numpy's fancy indexing and its ``(N, 3)`` broadcasts cost several times more at these sizes, and
+    elementwise operations give the same bits in either layout (the ray norms and the projection keep
+    their ``einsum`` and ``@``, whose summation order differs from a column sum)."""
     if not np.isfinite(stripe_noise_px) or stripe_noise_px < 0:
         raise ValueError(f"stripe_noise_px must be >= 0, got {stripe_noise_px!r}")
     k_of, _, p_S, _ = _hits(rig, T_TS_list, scene, with_normals=False)
     u, v = rig.project(p_S)
     if stripe_noise_px > 0 and u.size:
         u = u + stripe_noise_px * rng.standard_normal(u.size)
-    ok = (u >= 0) & (u <= rig.n_u - 1) & (v >= 0) & (v <= rig.n_v - 1)
-    k_of, u, v = k_of[ok], u[ok], v[ok]
+    ok = np.flatnonzero((u >= 0) & (u <= rig.n_u - 1) & (v >= 0) & (v <= rig.n_v - 1))
+    k_of, u, v = k_of.take(ok), u.take(ok), v.take(ok)
     pts = rig.triangulate(u, v)
-    keep = rig.in_range(pts)
-    k_of, pts, v = k_of[keep], pts[keep], v[keep]
-    bounds = np.searchsorted(k_of, np.arange(len(times) + 1))
-    return [LaserProfile(t=float(t), pts_S=pts[a:b], quality=np.ones(b - a), pixel_v=v[a:b])
+    keep = np.flatnonzero((pts[:, 2] >= rig.range_min_m) & (pts[:, 2] <= rig.range_max_m))  # rig.in_range
+    k_of, pts, v = k_of.take(keep), pts.take(keep, axis=0), v.take(keep)
+    bounds = np.searchsorted(k_of, np.arange(len(times) + 1)).tolist()
+    ones = np.ones(len(v))
+    return [LaserProfile(t=float(t), pts_S=pts[a:b], quality=ones[a:b], pixel_v=v[a:b])
             for t, a, b in zip(times, bounds[:-1], bounds[1:])]
 
 
@@ -318,7 +326,7 @@ def _hits(rig: LaserRig, T_TS_list, scene, with_normals: bool = True):
     """Visible lit hits of the fans at all poses: ``(pose index, row, pts_S, normals_S)``, sorted by pose
     (``normals_S`` None unless ``with_normals``)."""
     Ts = np.asarray(T_TS_list, dtype=float)
-    if Ts.ndim != 3 or Ts.shape[1:] != (4, 4) or not np.all(np.isfinite(Ts)):
+    if Ts.ndim != 3 or Ts.shape[1:] != (4, 4) or not np.isfinite(Ts).all():
         raise ValueError(f"T_TS must be finite 4x4 transforms, got shape {Ts.shape[1:]}")
     dirs_S = rig._fan_dirs_S
     m = len(dirs_S)
@@ -328,19 +336,31 @@ def _hits(rig: LaserRig, T_TS_list, scene, with_normals: bool = True):
     t_hit = np.asarray(t_hit, dtype=float)
     idx = np.flatnonzero(np.isfinite(t_hit) & (t_hit > 0))
     k_of = idx // m
-    cam_T = (R @ rig.camera_centre_S + p)[k_of]  # lens centre of each hit's pose
-    n, d = np.asarray(normals_T, dtype=float)[idx], dirs_T[idx]
-    p_T = p[k_of] + t_hit[idx, None] * d
-    face = ((n * d).sum(axis=1) < 0) & ((n * (cam_T - p_T)).sum(axis=1) > 0)
-    idx, k_of, n = idx[face], k_of[face], n[face]
-    if idx.size:
-        vis = np.asarray(scene.visible(cam_T[face], p_T[face]), dtype=bool)
-        idx, k_of, n = idx[vis], k_of[vis], n[vis]
+    cam_T = (R @ rig.camera_centre_S + p).take(k_of, axis=0)  # lens centre of each hit's pose
+    n, d, th = np.asarray(normals_T, dtype=float).take(idx, axis=0), dirs_T.take(idx, axis=0), t_hit.take(idx)
+    p_k = p.take(k_of, axis=0)
+    p_T = np.empty_like(d)
+    for j in range(3):  # p_T = p + t d, column by column
+        np.add(p_k[:, j], th * d[:, j], out=p_T[:, j])
+    n0, n1, n2 = n[:, 0], n[:, 1], n[:, 2]
+    e = cam_T - p_T
+    # faces the laser (n . d < 0) and the camera (n . (O - p) > 0), the sums in (n*d).sum(axis=1)'s order
+    face = np.flatnonzero((n0 * d[:, 0] + n1 * d[:, 1] + n2 * d[:, 2] < 0)
+                          & (n0 * e[:, 0] + n1 * e[:, 1] + n2 * e[:, 2] > 0))
+    if face.size:
+        vis = np.asarray(scene.visible(cam_T.take(face, axis=0), p_T.take(face, axis=0)), dtype=bool)
+        face = face.compress(vis)
+    idx, k_of = idx.take(face), k_of.take(face)
     rows = idx - k_of * m
     n_S = None
     if with_normals:  # normals back to S, pose by pose
+        n = n.take(face, axis=0)
         n_S = np.empty((len(idx), 3))
         for k in range(len(Ts)):
             sel = k_of == k
             n_S[sel] = n[sel] @ R[k]
-    return k_of, rows, t_hit[idx, None] * dirs_S[rows], n_S
+    p_S = dirs_S.take(rows, axis=0)
+    th = th.take(face)
+    for j in range(3):  # t * dirs_S, column by column
+        np.multiply(th, p_S[:, j], out=p_S[:, j])
+    return k_of, rows, p_S, n_S
