@@ -27,6 +27,7 @@ UG = 1e-6 * G0  # one micro-g [m/s^2]
 DEG_PER_H = 180.0 / math.pi * 3600.0  # [deg/h] per [rad/s]
 
 _DEG = math.pi / 180.0
+NOISE_BLOCK = 100  # samples whose noise one draw from the generator provides
 _SQRT_H = 60.0  # sqrt(3600 s)
 
 
@@ -171,6 +172,8 @@ class ImuSimulator:
         self._ba = list(ba)
         self._bg = list(bg)
         self._t_last = -math.inf
+        self._noise: list[float] = []  # standard normals drawn ahead, 12 per sample (see sample())
+        self._k = 0
 
     @property
     def b_a(self) -> np.ndarray:
@@ -199,18 +202,25 @@ class ImuSimulator:
         wx, wy, wz = _vec3("omega_IB_B_true_mean", omega_IB_B_true_mean)
         fx, fy, fz = _vec3("f_B_true_mean", f_B_true_mean)
         s = self.spec
-        n = self._rng.standard_normal(12).tolist()
+        # 12 standard normals per sample, drawn NOISE_BLOCK samples ahead: numpy's Generator gives the same
+        # numbers whatever the draw sizes, so the samples equal one draw of 12 each (when no one else
+        # draws from this generator in between; the simulator owns it)
+        k = self._k
+        if k == len(self._noise):
+            self._noise, k = self._rng.standard_normal(12 * NOISE_BLOCK).tolist(), 0
+        n0, n1, n2, n3, n4, n5, n6, n7, n8, n9, n10, n11 = self._noise[k : k + 12]
+        self._k = k + 12
         sq = math.sqrt(dt)
         kbg, kba = s.sigma_bg * sq, s.sigma_ba * sq  # eq. 3–4: random-walk step
         ng, na = s.sigma_g / sq, s.sigma_a / sq  # white noise on the interval mean
         bg, ba = self._bg, self._ba
-        bg[0] += kbg * n[0]
-        bg[1] += kbg * n[1]
-        bg[2] += kbg * n[2]
-        ba[0] += kba * n[3]
-        ba[1] += kba * n[4]
-        ba[2] += kba * n[5]
-        omega = [wx + bg[0] + ng * n[6], wy + bg[1] + ng * n[7], wz + bg[2] + ng * n[8]]  # eq. 2
-        f = [fx + ba[0] + na * n[9], fy + ba[1] + na * n[10], fz + ba[2] + na * n[11]]  # eq. 1
+        bg[0] += kbg * n0
+        bg[1] += kbg * n1
+        bg[2] += kbg * n2
+        ba[0] += kba * n3
+        ba[1] += kba * n4
+        ba[2] += kba * n5
+        omega = [wx + bg[0] + ng * n6, wy + bg[1] + ng * n7, wz + bg[2] + ng * n8]  # eq. 2
+        f = [fx + ba[0] + na * n9, fy + ba[1] + na * n10, fz + ba[2] + na * n11]  # eq. 1
         self._t_last = t
         return ImuSample(t=t, dt=dt, omega_IB_B=omega, f_B=f)

@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from evnav.constants import MU_EARTH, R_EARTH
-from evnav.frames import exp_quat, exp_so3, quat_mul, quat_to_dcm_floats
+from evnav.frames import exp_quat, exp_so3, quat_mul
 from evnav.nav.strapdown import mean_motion
 
 _F8 = np.dtype(np.float64)
@@ -171,11 +171,18 @@ def _make_derivative(r: float, n: float, J: np.ndarray, Jinv: np.ndarray, k_gg: 
     inv_r2 = 1.0 / (r * r)
     J00, J01, J02, J10, J11, J12, J20, J21, J22 = J.ravel().tolist()
     I00, I01, I02, I10, I11, I12, I20, I21, I22 = Jinv.ravel().tolist()
-    expm1, log1p, dcm = math.expm1, math.log1p, quat_to_dcm_floats
+    expm1, log1p = math.expm1, math.log1p
 
     def deriv(y, fx, fy, fz, tx, ty, tz):
         px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = y
-        c00, c01, c02, c10, c11, c12, c20, c21, c22 = dcm(qw, qx, qy, qz)  # C_OB
+        # C_OB: frames.quat_to_dcm_floats written out (the same operations, without the call)
+        x2, y2, z2 = qx + qx, qy + qy, qz + qz
+        xx, yy, zz = qx * x2, qy * y2, qz * z2
+        xy, xz, yz = qx * y2, qx * z2, qy * z2
+        sx, sy, sz = qw * x2, qw * y2, qw * z2
+        c00, c01, c02 = 1.0 - (yy + zz), xy - sz, xz + sy
+        c10, c11, c12 = xy + sz, 1.0 - (xx + zz), yz - sx
+        c20, c21, c22 = xz - sy, yz + sx, 1.0 - (xx + yy)
         # translation: exact two-body gravity difference + frame terms + thrust in O
         e = (2.0 * r * px + px * px + py * py + pz * pz) * inv_r2
         g = expm1(-1.5 * log1p(e))
