@@ -10,7 +10,7 @@ import pytest
 
 from evnav.constants import G0
 from evnav.messages import ImuSample
-from evnav.sensors.imu import ImuSimulator, ImuSpec
+from evnav.sensors.imu import NOISE_BLOCK, ImuSimulator, ImuSpec
 
 
 def _collect(sim, n, dt, w=(0.0, 0.0, 0.0), f=(0.0, 0.0, 0.0)):
@@ -153,6 +153,30 @@ def test_seeded_runs_repeat():
         sim = ImuSimulator(ImuSpec.default(), np.random.default_rng(42))
         out.append(np.array([sim.sample(0.01 * (k + 1), 0.01, (0, 0, 0), (0, 0, 0)).f_B for k in range(10)]))
     np.testing.assert_array_equal(out[0], out[1])
+
+
+def test_samples_equal_eq_1_to_4_with_twelve_draws_per_sample():
+    """The simulator draws its noise blocks ahead; the samples must equal eq. 1–4 evaluated with twelve
+    standard normals drawn per sample from the same seed (biases first, eq. 3–4; then the outputs),
+    across several blocks and with a dt that changes."""
+    spec = ImuSpec.default()
+    sim = ImuSimulator(spec, np.random.default_rng(9))
+    ref = np.random.default_rng(9)
+    d0 = ref.standard_normal(6)
+    ba, bg = spec.sigma_ba0 * d0[:3], spec.sigma_bg0 * d0[3:]
+    w, f = np.array([0.01, -0.02, 0.03]), np.array([1e-3, 2e-3, -4e-3])
+    t = 0.0
+    for k in range(2 * NOISE_BLOCK + 37):
+        dt = 0.01 if k % 3 else 0.02
+        t += dt
+        s = sim.sample(t, dt, w, f)
+        n = ref.standard_normal(12)
+        bg = bg + spec.sigma_bg * math.sqrt(dt) * n[0:3]
+        ba = ba + spec.sigma_ba * math.sqrt(dt) * n[3:6]
+        np.testing.assert_array_equal(s.omega_IB_B, w + bg + spec.sigma_g / math.sqrt(dt) * n[6:9])
+        np.testing.assert_array_equal(s.f_B, f + ba + spec.sigma_a / math.sqrt(dt) * n[9:12])
+        np.testing.assert_array_equal(sim.b_g, bg)
+        np.testing.assert_array_equal(sim.b_a, ba)
 
 
 @pytest.mark.parametrize(

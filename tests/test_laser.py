@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evnav.frames import exp_so3, transform
-from evnav.sensors.laser import LaserRig, simulate_profile, theta_d0_from_a_b
+from evnav.sensors.laser import LaserRig, simulate_profile, simulate_profiles, theta_d0_from_a_b
 
 
 class PlaneScene:
@@ -231,3 +231,35 @@ def test_simulate_profile_on_a_raycast_box():
     # laser shadow: floor just beyond the block's far edge (y 0.13 .. 0.13 * 0.7 / 0.55) is unlit
     shadow = on_floor & (p_T[:, 1] > 0.131) & (p_T[:, 1] < 0.13 * 0.7 / 0.55 - 1e-3)
     assert not shadow.any()
+
+
+def test_shape_model_fast_path_equals_the_duck_typed_scene():
+    """simulate_profiles on a ShapeModel (its ``first_hits``) gives the same bits as on a scene that only
+    offers ``cast_rays`` and ``visible`` (the same model behind them), several poses at once, with noise;
+    and ``first_hits`` is ``cast_rays`` without the misses."""
+    from evnav.geometry.shape import ShapeModel
+
+    model = _box_scene()
+    if not isinstance(model, ShapeModel):
+        pytest.skip("needs evnav.geometry.shape.ShapeModel")
+
+    class Duck:  # cast_rays and visible only: the fallback path of the laser
+        cast_rays, visible = model.cast_rays, model.visible
+
+    rig = LaserRig.paper()
+    poses = [_tilted_T_TS(a, z) for a, z in ((0.0, 0.7), (0.2, 0.6), (-0.3, 0.8))]
+    times = [0.0, 0.1, 0.2]
+    fast = simulate_profiles(rig, poses, model, 0.3, np.random.default_rng(7), times)
+    duck = simulate_profiles(rig, poses, Duck(), 0.3, np.random.default_rng(7), times)
+    assert sum(len(p.pts_S) for p in fast) > 1000
+    for a, b in zip(fast, duck, strict=True):
+        assert a.t == b.t
+        np.testing.assert_array_equal(a.pts_S, b.pts_S)
+        np.testing.assert_array_equal(a.pixel_v, b.pixel_v)
+    T = poses[1]
+    o, d = np.tile(T[:3, 3], (rig.n_v, 1)), rig._fan_dirs_S @ T[:3, :3].T
+    rows, t, n = model.first_hits(o, d)
+    t_all, n_all, _ = model.cast_rays(o, d)
+    np.testing.assert_array_equal(rows, np.flatnonzero(np.isfinite(t_all)))
+    np.testing.assert_array_equal(t, t_all[rows])
+    np.testing.assert_array_equal(n, n_all[rows])

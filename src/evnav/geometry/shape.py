@@ -141,6 +141,22 @@ class ShapeModel:
         t[miss] = np.inf
         return t, normals, tri
 
+    def first_hits(self, origins_T, dirs_T) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rays of :meth:`cast_rays` that hit, without the misses' rows: ``(rows (M,), t_hit (M,) [m],
+        normals_T (M, 3))``, rows ascending; the same values as :meth:`cast_rays` gives for those rows."""
+        o = check_points("origins_T", origins_T)
+        d = check_points("dirs_T", dirs_T)
+        if o.shape != d.shape:
+            raise ValueError(f"origins_T {o.shape} and dirs_T {d.shape} differ in shape")
+        n = np.sqrt(np.einsum("ij,ij->i", d, d))
+        if (n <= 0.0).any():
+            raise ValueError(f"dirs_T has a zero direction (row {int(np.argmin(n))})")
+        ans = self._cast(o, d, n)
+        ids = ans["primitive_ids"].numpy()
+        rows = np.flatnonzero(ids != _MISS_ID)
+        t = ans["t_hit"].numpy().take(rows).astype(float)
+        return rows, t, self.face_normals_T.take(ids.take(rows), axis=0)
+
     def _cast(self, o: np.ndarray, d: np.ndarray, length: np.ndarray) -> dict:
         """Open3D's first hits of the rays from ``o`` along ``d / length`` (float64 arrays; the rays are
         rounded to float32 after shifting and dividing in float64)."""

@@ -156,7 +156,9 @@ def _vec3(name: str, v) -> tuple[float, float, float]:
 class ImuSimulator:
     """Turns true mean rates and specific forces into IMU samples with the errors of ``spec``.
 
-    ``rng`` is a ``numpy.random.Generator``. Initial biases ``b_a0`` [m/s²], ``b_g0`` [rad/s] are
+    ``rng`` is a ``numpy.random.Generator`` that the simulator owns (it draws the noise of
+    ``NOISE_BLOCK`` samples at a time; a generator shared with other draws would interleave differently
+    from one draw per sample). Initial biases ``b_a0`` [m/s²], ``b_g0`` [rad/s] are
     drawn from ``N(0, sigma_ba0²)``, ``N(0, sigma_bg0²)`` per axis unless given. After each
     :meth:`sample`, ``b_a`` and ``b_g`` hold the true biases contained in that sample (for logging).
     """

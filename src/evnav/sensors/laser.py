@@ -204,7 +204,10 @@ class LaserRig:
     def project(self, pts_S):
         """Pixel coordinates ``(u, v)`` [px] of ``(N, 3)`` points in S (NaN behind the camera)."""
         p = np.asarray(pts_S, dtype=float).reshape(-1, 3)
-        pc = (p - self.camera_centre_S) @ self.C_SC  # rows: C components
+        q = np.empty_like(p)
+        for j in range(3):  # p - O, column by column (cheaper than the (N, 3) broadcast, the same bits)
+            np.subtract(p[:, j], self.camera_centre_S[j], out=q[:, j])
+        pc = q @ self.C_SC  # rows: C components
         z = pc[:, 2]
         front = z > 0
         inv = self.f_px / z if front.all() else np.divide(self.f_px, z, out=np.full(len(z), np.nan), where=front)
@@ -332,12 +335,14 @@ def _hits(rig: LaserRig, T_TS_list, scene, with_normals: bool = True):
     m = len(dirs_S)
     R, p = Ts[:, :3, :3], Ts[:, :3, 3]
     dirs_T = (dirs_S @ R.transpose(0, 2, 1)).reshape(-1, 3)  # (k, n, 3): fan of each pose in T
-    t_hit, normals_T, _ = scene.cast_rays(np.repeat(p, m, axis=0), dirs_T)
-    t_hit = np.asarray(t_hit, dtype=float)
-    idx = np.flatnonzero(np.isfinite(t_hit) & (t_hit > 0))
+    idx, th, n = _first_hits(scene, np.repeat(p, m, axis=0), dirs_T)
+    front = th > 0
+    if not front.all():
+        front = np.flatnonzero(front)
+        idx, th, n = idx.take(front), th.take(front), n.take(front, axis=0)
     k_of = idx // m
     cam_T = (R @ rig.camera_centre_S + p).take(k_of, axis=0)  # lens centre of each hit's pose
-    n, d, th = np.asarray(normals_T, dtype=float).take(idx, axis=0), dirs_T.take(idx, axis=0), t_hit.take(idx)
+    d = dirs_T.take(idx, axis=0)
     p_k = p.take(k_of, axis=0)
     p_T = np.empty_like(d)
     for j in range(3):  # p_T = p + t d, column by column
@@ -364,3 +369,14 @@ def _hits(rig: LaserRig, T_TS_list, scene, with_normals: bool = True):
     for j in range(3):  # t * dirs_S, column by column
         np.multiply(th, p_S[:, j], out=p_S[:, j])
     return k_of, rows, p_S, n_S
+
+
+def _first_hits(scene, origins_T, dirs_T) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(rows, t_hit, normals_T)`` of the rays that hit: the scene's ``first_hits`` where it has one
+    (:class:`evnav.geometry.shape.ShapeModel`), else from its ``cast_rays``."""
+    if hasattr(scene, "first_hits"):
+        return scene.first_hits(origins_T, dirs_T)
+    t_hit, normals_T, _ = scene.cast_rays(origins_T, dirs_T)
+    t_hit = np.asarray(t_hit, dtype=float)
+    rows = np.flatnonzero(np.isfinite(t_hit))
+    return rows, t_hit.take(rows), np.asarray(normals_T, dtype=float).take(rows, axis=0)
