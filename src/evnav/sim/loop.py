@@ -124,8 +124,9 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False, tap=
                 steps_on = np.rint(on_time / dt).astype(int)
                 # true thrust: each thruster's own scale error and a fresh error per pulse
                 true_thrust = thrust * s.thrust_scale * (1.0 + s.pulse_error * s.rng_thrust.standard_normal(layout.n))
+                ends = set(steps_on.tolist())  # steps at which a thruster turns off
                 for jj in range(s.control_every):  # wrench in each dynamics step of the period
-                    if jj and not (steps_on == jj).any():  # the same thrusters as the step before
+                    if jj and jj not in ends:  # the same thrusters as the step before
                         wrenches[jj] = wrenches[jj - 1]
                     else:
                         wrenches[jj] = A @ (true_thrust * (steps_on > jj))
