@@ -459,7 +459,8 @@ class ErrorStateEKF:
             H[:, self._S] = self._acc_thr / E
         x = self.x
         z = fm - fc - x.b_a
-        self.x, self._P, rep, A = _kalman_update(x, self._P, z, H, R, self.update_kw["gate_prob"], M)
+        self.x, self._P, rep, A = _kalman_update(x, self._P, z, H, R, self.update_kw["gate_prob"], M,
+                                                 rank_form=True)
         if rep["accepted"]:
             self._b = self._b + rep["dx"][self._B]
             self._s = self._s + rep["dx"][self._S]

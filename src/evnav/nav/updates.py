@@ -18,6 +18,7 @@ from evnav.frames import exp_quat, log_quat, quat_conj, quat_mul, skew
 from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR, PoseFix
 from evnav.nav import strapdown as sd
 
+_I3 = np.eye(3)
 IDX_FIX = slice(N_ERR, N_ERR + 6)  # fix-error states [position O; attitude B] of the augmented filter
 INFO_ROT_SCALE_M = 0.5  # rotation→length [m] of fix information in pose updates: lever arm to the points (conventions.md sec. 8)
 
@@ -56,14 +57,16 @@ def pose_residual(nominal: sd.NominalState, p_fix: np.ndarray, q_fix: np.ndarray
     return np.concatenate([p_fix - nominal.p_O, log_quat(quat_mul(quat_conj(nominal.q_OB), q_fix))])
 
 
-def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
+def _kalman_update(nominal, P, y, H, R, gate_prob, M=None, rank_form=False):
     """Gated EKF update (eq. 11-13) with Joseph covariance and the ESKF reset. ``y = z - H 0``.
 
     ``P`` is 15x15 or, with the fix-error states, larger (``dx`` as long; :func:`inject` takes its
     first 15). ``M = E[dx v^T]`` (nxk): correlation of the prior error with the measurement noise ``v``
     (docs/conventions.md, sec. 10; Simon 2006, sec. 7.1), None for none. Returns
     ``(nominal, P, report, A)`` with ``A = G (I - K H)`` the map of the prior error onto the new one
-    (None when gated); ``report`` carries the innovation covariance ``S``.
+    (None when gated); ``report`` carries the innovation covariance ``S``. ``rank_form``: the same
+    covariance by :func:`_rank_form` (rank-k corrections, the reset on the attitude rows and columns
+    only) instead of the n x n products; equal to rounding.
     """
     k = y.shape[0]
     C = P @ H.T if M is None else P @ H.T + M  # cov(dx, z)
@@ -78,6 +81,9 @@ def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
         return nominal, P, {**rep, "accepted": False, "reason": f"gated: NIS {nis:.3g} > {gate:.3g} ({k} dof)"}, None
     K = W[:, 1:].T  # eq. 11: K = C S^-1 (= P H^T S^-1 without correlation)
     dx = K @ y  # eq. 12
+    if rank_form:
+        P, A = _rank_form(P, K, C, S, H, dx)
+        return inject(nominal, dx), P, {**rep, "accepted": True, "reason": "accepted", "dx": dx}, A
     # eq. 13 in Joseph form, (I - KH) P (I - KH)^T + K R K^T [- (I - KH) M K^T - K M^T (I - KH)^T]:
     # stays symmetric positive definite for any gain and under rounding; the short form (I - KH) P does
     # not when a fix is far more precise than the prior (mm fixes on cm priors).
@@ -92,6 +98,23 @@ def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
     P = G @ P @ G.T
     P = 0.5 * (P + P.T)
     return inject(nominal, dx), P, {**rep, "accepted": True, "reason": "accepted", "dx": dx}, G @ IKH
+
+
+def _rank_form(P, K, C, S, H, dx):
+    """``(P+, A)`` of :func:`_kalman_update` by rank-k corrections: the Joseph form expanded,
+    ``(I - KH) P (I - KH)^T + K R K^T - (I - KH) M K^T - K M^T (I - KH)^T = P - K C^T - C K^T + K S K^T``
+    with ``C = P H^T + M``, ``S = H C + M^T H^T + R`` (exact for any gain ``K``), then the reset
+    ``G P G^T`` (Solà 2017, eq. 287) as the attitude rows, then columns, times ``g = I - skew(dtheta)/2``
+    (``G`` is the identity elsewhere). ``A = G (I - K H)`` likewise. [P, C: n x n, n x k; S: k x k]
+    """
+    KCt = K @ C.T
+    P = P - KCt - KCt.T + (K @ S) @ K.T
+    g = _I3 - 0.5 * skew(dx[IDX_TH])
+    P[IDX_TH] = g @ P[IDX_TH]
+    P[:, IDX_TH] = P[:, IDX_TH] @ g.T
+    A = _eye(P.shape[0]) - K @ H
+    A[IDX_TH] = g @ A[IDX_TH]
+    return 0.5 * (P + P.T), A
 
 
 def _pose_H(U_t: np.ndarray, n: int = N_ERR, sens: np.ndarray | None = None, fix_states: bool = False) -> np.ndarray:
