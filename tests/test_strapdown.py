@@ -18,7 +18,17 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from evnav.constants import MU_EARTH
-from evnav.frames import dcm_to_quat, exp_quat, exp_so3, log_quat, quat_conj, quat_mul, quat_to_dcm, rotation_angle
+from evnav.frames import (
+    dcm_to_quat,
+    exp_quat,
+    exp_so3,
+    log_quat,
+    quat_conj,
+    quat_mul,
+    quat_to_dcm,
+    quat_to_dcm_floats,
+    rotation_angle,
+)
 from evnav.messages import ImuSample
 from evnav.nav import strapdown as sd
 
@@ -334,3 +344,25 @@ def test_commanded_force_is_checked():
     a = sd.predict_commanded(_state(), imu, N, np.zeros(3))
     b = sd.predict(_state(), imu, N)
     assert np.array_equal(a.p_O, b.p_O) and np.array_equal(a.v_O, b.v_O) and np.array_equal(a.q_OB, b.q_OB)
+
+
+def test_float_translation_step_equals_the_matrix_product():
+    """``propagate`` writes eq. 5 out on the non-zeros of ``[Phi | Gamma]``; the truth is the 6x9
+    matrix product of the held-input transition (:func:`hill_discrete`) on ``[p; v; C_m f]``, with the
+    mid-interval attitude of :func:`attitude_step`, for random states, inputs, rates and steps."""
+    rng = np.random.default_rng(21)
+    for _ in range(200):
+        n = float(rng.choice([0.0, 1.13e-3, 10.0 ** rng.uniform(-4, -1)]))
+        dt = float(rng.choice([0.01, 0.1, rng.uniform(1e-4, 2.0)]))
+        q = rng.standard_normal(4)
+        x = sd.NominalState.from_arrays(0.0, rng.uniform(-2, 2, 3), rng.uniform(-0.05, 0.05, 3), q)
+        th = rng.standard_normal(3) * 1e-3
+        f = rng.standard_normal(3) * 1e-2
+        got = sd.propagate(x, dt, dt, n, *th, *f)
+        qm, qe = sd.attitude_step(x.q_OB.tolist(), n, dt, *th)
+        Cm = np.array(quat_to_dcm_floats(*qm)).reshape(3, 3)
+        Phi, Gam = sd.hill_discrete(n, dt)
+        want = Phi @ np.concatenate([x.p_O, x.v_O]) + Gam @ (Cm @ f)
+        scale = np.abs(Phi) @ np.abs(np.concatenate([x.p_O, x.v_O])) + np.abs(Gam) @ np.abs(Cm @ f)
+        assert np.all(np.abs(np.concatenate([got.p_O, got.v_O]) - want) <= 1e-15 * scale + 1e-300)
+        assert np.array_equal(got.q_OB, np.array(qe)) and got.t == dt

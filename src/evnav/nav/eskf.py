@@ -26,6 +26,7 @@ import numpy as np
 
 from evnav import frames
 from evnav.messages import IDX_BA, N_ERR, FixReport, ImuSample, NavState, PoseFix
+from evnav.nav import cov_block as cb
 from evnav.nav import strapdown as sd
 from evnav.nav.eskf_checks import check_fix_error, check_nominal, check_P0, check_settings, check_thrust_states
 from evnav.nav.eskf_state import FilterState, copied
@@ -48,6 +49,7 @@ from evnav.nav.updates import (  # noqa: F401  (the update functions: part of th
     chi2_gate,
     error_state,
     inject,
+    kalman_update3,
     nees,
     pose_residual,
     pose_update,
@@ -352,38 +354,55 @@ class ErrorStateEKF:
         else:
             ax, ay, az = x0.b_a.tolist()
             Phi, Qd, _, _ = _transition(x0, self.n, T, tx, ty, tz, s3 * k - ax, s4 * k - ay, s5 * k - az, noise)
-        if self._nx > N_ERR:
+        if not (self._b.size and self._fix_order == 2):  # the sparse block (cov_block.py)
+            Phi_a = np.zeros((cb.NA, self._nx))
+            Phi_a[:, :N_ERR] = Phi[:cb.NA]
+            rho, Qb = 1.0, None
+            if self._b.size:  # fix error: over the distance flown in the block, fix_error_transition's rho I
+                rho = math.exp(-math.dist(self.x.p_O.tolist(), x0.p_O.tolist()) / self._fix_length)
+                Qb = (1.0 - rho * rho) * self._fix_var
+                self._b = rho * self._b  # = (rho I) @ b, exactly
+            if self._s.size:  # sec. 11: dv' = C_OB F_thr ds, held over the block like the other forces
+                Phi_a[0:6, self._S] = Gam @ (Cm @ (self._sum_thr * k))
+                self._sum_thr = np.zeros_like(self._sum_thr)
+            self._P = cb.propagate(self._P, Phi_a, Qd, self._B, rho, Qb)
+            if self._history is not None:
+                self._history.propagate(self._dense_phi(Phi_a, rho), self.x)
+            if self._thrust_pred:
+                # sec. 10: E[dx s_B^T] <- Phi E[dx s_B^T] + [Gamma C_m; 0] q_s^2
+                c = np.zeros((self._nx, 3)) if self._cxs is None else cb.propagate_cross(self._cxs, Phi_a, self._B, rho)
+                c[0:6] += qs2 * (Gam @ Cm)
+                self._cxs = c
+        else:  # second-order fix error (F_b not diagonal): the dense block
             Phi_x, Q_x = _eye(self._nx).copy(), np.zeros((self._nx, self._nx))
             Phi_x[:N_ERR, :N_ERR], Q_x[:N_ERR, :N_ERR] = Phi, Qd
-            if self._b.size:  # fix error: over the distance flown in the block
-                dist = math.dist(self.x.p_O.tolist(), x0.p_O.tolist())
-                if self._fix_order == 1:  # fix_error_transition's rho I and (1 - rho^2) diag(var), in place
-                    rho = math.exp(-dist / self._fix_length)
-                    Phi_x[self._iB, self._iB] = rho
-                    Q_x[self._iB, self._iB] = (1.0 - rho * rho) * self._fix_var
-                    self._b = rho * self._b  # = (rho I) @ b, exactly
-                else:
-                    Fb, Qb = fix_error_transition(dist, self._fix_var, self._fix_length, self._fix_order)
-                    Phi_x[self._B, self._B], Q_x[self._B, self._B] = Fb, Qb
-                    self._b = Fb @ self._b
-            if self._s.size:  # sec. 11: dv' = C_OB F_thr ds, held over the block like the other forces
+            dist = math.dist(self.x.p_O.tolist(), x0.p_O.tolist())
+            Fb, Qb = fix_error_transition(dist, self._fix_var, self._fix_length, self._fix_order)
+            Phi_x[self._B, self._B], Q_x[self._B, self._B] = Fb, Qb
+            self._b = Fb @ self._b
+            if self._s.size:  # sec. 11, as above
                 Phi_x[0:6, self._S] = Gam @ (Cm @ (self._sum_thr * k))
                 self._sum_thr = np.zeros_like(self._sum_thr)
             Phi = Phi_x
-            self._P = predict_cov(self._P, Phi_x, Q_x)
-        else:
-            self._P = predict_cov(self._P, Phi, Qd)
-        if self._history is not None:
-            self._history.propagate(Phi, self.x)
-        if self._thrust_pred:
-            # sec. 10: E[dx s_B^T] <- Phi E[dx s_B^T] + [Gamma C_m; 0] q_s^2
-            c = np.zeros((self._nx, 3)) if self._cxs is None else Phi @ self._cxs
-            c[0:6] += qs2 * (Gam @ Cm)
-            self._cxs = c
+            self._P = predict_cov(self._P, Phi, Q_x)
+            if self._history is not None:
+                self._history.propagate(Phi, self.x)
+            if self._thrust_pred:
+                c = np.zeros((self._nx, 3)) if self._cxs is None else Phi @ self._cxs
+                c[0:6] += qs2 * (Gam @ Cm)
+                self._cxs = c
         self._pending = 0
         self._sum = [0.0] * 7
         if not self._thrust_pred:
             self._epoch_if_due()
+
+    def _dense_phi(self, Phi_a: np.ndarray, rho: float) -> np.ndarray:
+        """The whole ``Phi`` of a sparse block (rows ``Phi_a``, ``rho I`` on the fix-error states), for
+        the smoother's record."""
+        Phi = _eye(self._nx).copy()
+        Phi[:cb.NA] = Phi_a
+        Phi[self._iB, self._iB] = rho
+        return Phi
 
     def update_pose(self, fix: PoseFix, *, guard: bool = True) -> FixReport:
         """Fuse a pose fix at the current time (the caller propagates to ``fix.t`` first);
@@ -459,8 +478,8 @@ class ErrorStateEKF:
             H[:, self._S] = self._acc_thr / E
         x = self.x
         z = fm - fc - x.b_a
-        self.x, self._P, rep, A = _kalman_update(x, self._P, z, H, R, self.update_kw["gate_prob"], M,
-                                                 rank_form=True)
+        self.x, self._P, rep, A = kalman_update3(x, self._P, z, H, R, self.update_kw["gate_prob"], M,
+                                                 want_A=self._history is not None)
         if rep["accepted"]:
             self._b = self._b + rep["dx"][self._B]
             self._s = self._s + rep["dx"][self._S]

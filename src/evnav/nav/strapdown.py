@@ -18,7 +18,8 @@ Beside the paper's accelerometer-driven translation, :func:`predict_commanded` d
 *commanded* specific force ``C_OB f_cmd_B`` instead of ``C_OB (f_m - b_a)`` (the "thrust" prediction of
 docs/conventions.md, sec. 10); the attitude is the same gyro step.
 
-The hot path works on Python floats and cached per-``dt`` matrices (it runs at the IMU rate).
+The hot path works on Python floats and cached per-``dt`` constants (it runs at the IMU rate): eq. 5
+on the 27 non-zeros of its held-input transition, no numpy product.
 States are never modified in place; :func:`predict` returns a new one that may share arrays with
 its input.
 """
@@ -218,21 +219,47 @@ def force_floats(f_cmd_B) -> tuple[float, float, float]:
     return fx, fy, fz
 
 
+# Non-zero entries of [Phi | Gamma] (6x9) per row: eq. 5 couples x, z and their rates in the orbit
+# plane, y and its rate out of it, and the stiffness K has no z column (z drifts freely), so
+# expm(A dt) and its integral keep these zeros exactly (checked once per dt by _hill_floats).
+_HILL_NZ = ((0, 3, 5, 6, 8), (1, 4, 7), (0, 2, 3, 5, 6, 8), (0, 3, 5, 6, 8), (1, 4, 7), (0, 3, 5, 6, 8))
+
+
+@lru_cache(maxsize=64)
+def _hill_floats(n: float, dt: float) -> tuple[float, ...]:
+    """The 27 non-zero entries of ``[Phi | Gamma]`` (:func:`hill_discrete`) as floats, row by row in
+    the order of ``_HILL_NZ``; ``RuntimeError`` if an entry taken as zero is not exactly 0."""
+    PG = _step_constants(n, dt)[0]
+    rest = PG.copy()
+    for i, cols in enumerate(_HILL_NZ):
+        rest[i, list(cols)] = 0.0
+    if rest.any():
+        raise RuntimeError(f"eq. 5 transition for n={n!r}, dt={dt!r} has non-zeros outside its structure")
+    return tuple(float(PG[i, j]) for i, cols in enumerate(_HILL_NZ) for j in cols)
+
+
 def propagate(state: NominalState, t: float, dt: float, n: float, tx: float, ty: float, tz: float,
               fx: float, fy: float, fz: float) -> NominalState:
     """One step of eq. 5-6 from plain floats: body increment ``(tx, ty, tz) = (omega_m - b_g) dt``
     [rad] and the body-axis specific force ``(fx, fy, fz)`` [m/s^2] that drives the translation,
-    held over ``dt`` [s] (taken at mid-interval attitude); the new state has time ``t`` [s]."""
+    held over ``dt`` [s] (taken at mid-interval attitude); the new state has time ``t`` [s].
+    Eq. 5 is ``[p; v]+ = Phi [p; v] + Gamma C_m f`` written out on the non-zeros of ``[Phi | Gamma]``."""
     qm, qe = attitude_step(state.q_OB.tolist(), n, dt, tx, ty, tz)
     c00, c01, c02, c10, c11, c12, c20, c21, c22 = quat_to_dcm_floats(*qm)
     px, py, pz = state.p_O.tolist()
     vx, vy, vz = state.v_O.tolist()
-    xu = np.array([px, py, pz, vx, vy, vz,
-                   c00 * fx + c01 * fy + c02 * fz,
-                   c10 * fx + c11 * fy + c12 * fz,
-                   c20 * fx + c21 * fy + c22 * fz])
-    x = _step_constants(n, dt)[0] @ xu  # eq. 5, exact for the held input
-    return NominalState(t, x[0:3], x[3:6], np.array(qe), state.b_a, state.b_g)
+    ux = c00 * fx + c01 * fy + c02 * fz
+    uy = c10 * fx + c11 * fy + c12 * fz
+    uz = c20 * fx + c21 * fy + c22 * fz
+    (a0, a3, a5, a6, a8, b1, b4, b7, c0, c2, c3, c5, c6, c8, d0, d3, d5, d6, d8, e1, e4, e7,
+     f0, f3, f5, f6, f8) = _hill_floats(n, dt)
+    p = np.array((a0 * px + a3 * vx + a5 * vz + a6 * ux + a8 * uz,
+                  b1 * py + b4 * vy + b7 * uy,
+                  c0 * px + c2 * pz + c3 * vx + c5 * vz + c6 * ux + c8 * uz))
+    v = np.array((d0 * px + d3 * vx + d5 * vz + d6 * ux + d8 * uz,
+                  e1 * py + e4 * vy + e7 * uy,
+                  f0 * px + f3 * vx + f5 * vz + f6 * ux + f8 * uz))
+    return NominalState(t, p, v, np.array(qe), state.b_a, state.b_g)
 
 
 def predict(state: NominalState, imu: ImuSample, n: float) -> NominalState:

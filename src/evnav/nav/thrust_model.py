@@ -7,6 +7,7 @@ any interval, and the mass it has left (propellant used = Σ F t / (Isp g0)).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,10 +64,11 @@ class ThrustModel:
         more propellant than is left (or than the mass estimate holds)."""
         on = np.asarray(cmd.on_time_s, dtype=float)
         n = self.F_dirs.shape[1]
-        if on.shape != (n,) or not np.all(np.isfinite(on)) or np.any(on < 0):
+        vals = on.tolist() if on.ndim == 1 else []  # the checks on floats: a command per control period
+        if on.shape != (n,) or not all(0.0 <= v < math.inf for v in vals):  # NaN fails too
             raise ValueError(f"thruster command on_time_s must be {n} finite values >= 0, got {on.tolist()!r}")
-        if np.any(on > cmd.period_s * (1.0 + 1e-9)):
-            raise ValueError(f"thruster command on_time_s max {float(on.max())!r} s is longer than its "
+        if n and max(vals) > cmd.period_s * (1.0 + 1e-9):
+            raise ValueError(f"thruster command on_time_s max {max(vals)!r} s is longer than its "
                              f"period_s={cmd.period_s!r} s")
         if self._cmd is not None and cmd.t < self._cmd.t:
             raise ValueError(f"thruster command time went backwards: {cmd.t} s after {self._cmd.t} s")

@@ -8,17 +8,17 @@ their rates with a second-order model).
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.stats import chi2
 
-from evnav.frames import exp_quat, log_quat, quat_conj, quat_mul, skew
+from evnav.frames import _EPS_ANGLE, log_quat, quat_conj, quat_mul
 from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR, PoseFix
 from evnav.nav import strapdown as sd
 
-_I3 = np.eye(3)
 IDX_FIX = slice(N_ERR, N_ERR + 6)  # fix-error states [position O; attitude B] of the augmented filter
 INFO_ROT_SCALE_M = 0.5  # rotation→length [m] of fix information in pose updates: lever arm to the points (conventions.md sec. 8)
 
@@ -38,11 +38,25 @@ def _eye(n: int) -> np.ndarray:
 
 
 def inject(nominal: sd.NominalState, dx: np.ndarray) -> sd.NominalState:
-    """Nominal ⊕ error: additive for p, v, biases; ``q <- q ⊗ exp(dtheta)`` (Solà 2017, eq. 283)."""
-    q = quat_mul(nominal.q_OB, exp_quat(dx[IDX_TH]))
-    q = q / np.linalg.norm(q)
+    """Nominal ⊕ error: additive for p, v, biases; ``q <- q ⊗ exp(dtheta)`` (Solà 2017, eq. 283), the
+    quaternion on floats (:func:`frames.exp_quat`'s formula)."""
+    tx, ty, tz = dx[IDX_TH].tolist()
+    a = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if a < _EPS_ANGLE:
+        ew, ex, ey, ez = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
+        m = math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
+        ew, ex, ey, ez = ew / m, ex / m, ey / m, ez / m
+    else:
+        sa = math.sin(0.5 * a) / a
+        ew, ex, ey, ez = math.cos(0.5 * a), sa * tx, sa * ty, sa * tz
+    qw, qx, qy, qz = nominal.q_OB.tolist()
+    q = sd._qmul(qw, qx, qy, qz, ew, ex, ey, ez)
+    m = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[0] < 0.0:
+        m = -m
     return sd.NominalState(nominal.t, nominal.p_O + dx[IDX_P], nominal.v_O + dx[IDX_V],
-                           q if q[0] >= 0.0 else -q, nominal.b_a + dx[IDX_BA], nominal.b_g + dx[IDX_BG])
+                           np.array([q[0] / m, q[1] / m, q[2] / m, q[3] / m]), nominal.b_a + dx[IDX_BA],
+                           nominal.b_g + dx[IDX_BG])
 
 
 def error_state(nominal: sd.NominalState, truth: sd.NominalState) -> np.ndarray:
@@ -57,16 +71,15 @@ def pose_residual(nominal: sd.NominalState, p_fix: np.ndarray, q_fix: np.ndarray
     return np.concatenate([p_fix - nominal.p_O, log_quat(quat_mul(quat_conj(nominal.q_OB), q_fix))])
 
 
-def _kalman_update(nominal, P, y, H, R, gate_prob, M=None, rank_form=False):
+def _kalman_update(nominal, P, y, H, R, gate_prob, M=None):
     """Gated EKF update (eq. 11-13) with Joseph covariance and the ESKF reset. ``y = z - H 0``.
 
     ``P`` is 15x15 or, with the fix-error states, larger (``dx`` as long; :func:`inject` takes its
     first 15). ``M = E[dx v^T]`` (nxk): correlation of the prior error with the measurement noise ``v``
     (docs/conventions.md, sec. 10; Simon 2006, sec. 7.1), None for none. Returns
     ``(nominal, P, report, A)`` with ``A = G (I - K H)`` the map of the prior error onto the new one
-    (None when gated); ``report`` carries the innovation covariance ``S``. ``rank_form``: the same
-    covariance by :func:`_rank_form` (rank-k corrections, the reset on the attitude rows and columns
-    only) instead of the n x n products; equal to rounding.
+    (None when gated); ``report`` carries the innovation covariance ``S``. The accelerometer update
+    takes :func:`kalman_update3` instead (the same, to rounding, in fewer numpy calls).
     """
     k = y.shape[0]
     C = P @ H.T if M is None else P @ H.T + M  # cov(dx, z)
@@ -81,9 +94,6 @@ def _kalman_update(nominal, P, y, H, R, gate_prob, M=None, rank_form=False):
         return nominal, P, {**rep, "accepted": False, "reason": f"gated: NIS {nis:.3g} > {gate:.3g} ({k} dof)"}, None
     K = W[:, 1:].T  # eq. 11: K = C S^-1 (= P H^T S^-1 without correlation)
     dx = K @ y  # eq. 12
-    if rank_form:
-        P, A = _rank_form(P, K, C, S, H, dx)
-        return inject(nominal, dx), P, {**rep, "accepted": True, "reason": "accepted", "dx": dx}, A
     # eq. 13 in Joseph form, (I - KH) P (I - KH)^T + K R K^T [- (I - KH) M K^T - K M^T (I - KH)^T]:
     # stays symmetric positive definite for any gain and under rounding; the short form (I - KH) P does
     # not when a fix is far more precise than the prior (mm fixes on cm priors).
@@ -94,27 +104,78 @@ def _kalman_update(nominal, P, y, H, R, gate_prob, M=None, rank_form=False):
         P = P - X - X.T
     # reset (Solà 2017, eq. 287): G = blockdiag(I, I, I - skew(dtheta)/2, I, I)
     G = _eye(P.shape[0]).copy()
-    G[IDX_TH, IDX_TH] -= 0.5 * skew(dx[IDX_TH])
+    G[IDX_TH, IDX_TH] = _reset_block(dx)
     P = G @ P @ G.T
     P = 0.5 * (P + P.T)
     return inject(nominal, dx), P, {**rep, "accepted": True, "reason": "accepted", "dx": dx}, G @ IKH
 
 
-def _rank_form(P, K, C, S, H, dx):
-    """``(P+, A)`` of :func:`_kalman_update` by rank-k corrections: the Joseph form expanded,
-    ``(I - KH) P (I - KH)^T + K R K^T - (I - KH) M K^T - K M^T (I - KH)^T = P - K C^T - C K^T + K S K^T``
+def _reset_block(dx: np.ndarray) -> np.ndarray:
+    """``I - skew(dtheta)/2`` (3x3) of the ESKF reset (Solà 2017, eq. 287), ``dtheta = dx[IDX_TH]``."""
+    hx, hy, hz = (0.5 * dx[IDX_TH]).tolist()
+    return np.array([[1.0, hz, -hy], [-hz, 1.0, hx], [hy, -hx, 1.0]])
+
+
+def _chol3_inv(S: np.ndarray) -> tuple[tuple[float, ...], np.ndarray]:
+    """``(L^-1, S^-1)`` of a symmetric 3x3 ``S`` by its Cholesky factor ``S = L L^T`` on floats:
+    ``L^-1`` as its six lower entries ``(i00, i10, i11, i20, i21, i22)``, ``S^-1 = L^-T L^-1`` (3x3).
+    ``LinAlgError`` (as :func:`np.linalg.cholesky`) unless ``S`` is positive definite."""
+    (s00, s01, s02), (_, s11, s12), (_, _, s22) = S.tolist()
+    d1 = s11 - s01 * s01 / s00 if s00 > 0.0 else -1.0
+    if not d1 > 0.0:
+        raise np.linalg.LinAlgError("Matrix is not positive definite")
+    l00 = math.sqrt(s00)
+    l10, l20 = s01 / l00, s02 / l00
+    l11 = math.sqrt(s11 - l10 * l10)
+    l21 = (s12 - l20 * l10) / l11
+    d2 = s22 - l20 * l20 - l21 * l21
+    if not d2 > 0.0:
+        raise np.linalg.LinAlgError("Matrix is not positive definite")
+    l22 = math.sqrt(d2)
+    i00, i11, i22 = 1.0 / l00, 1.0 / l11, 1.0 / l22
+    i10 = -l10 * i00 * i11
+    i21 = -l21 * i11 * i22
+    i20 = -(l20 * i00 + l21 * i10) * i22
+    a01, a02, a12 = i10 * i11 + i20 * i21, i20 * i22, i21 * i22
+    Sinv = np.array([[i00 * i00 + i10 * i10 + i20 * i20, a01, a02], [a01, i11 * i11 + i21 * i21, a12],
+                     [a02, a12, i22 * i22]])
+    return (i00, i10, i11, i20, i21, i22), Sinv
+
+
+def kalman_update3(nominal, P, y, H, R, gate_prob, M, want_A=True):
+    """:func:`_kalman_update` for a 3-vector with correlated noise ``M`` (the accelerometer update), in
+    few numpy calls: ``S`` factored and inverted on floats (:func:`_chol3_inv`), the NIS as ``|L^-1 y|^2``,
+    ``K = C S^-1``, and the covariance by rank-3 corrections, the Joseph form expanded::
+
+        (I - KH) P (I - KH)^T + K R K^T - (I - KH) M K^T - K M^T (I - KH)^T = P - K C^T - C K^T + K S K^T
+
     with ``C = P H^T + M``, ``S = H C + M^T H^T + R`` (exact for any gain ``K``), then the reset
-    ``G P G^T`` (Solà 2017, eq. 287) as the attitude rows, then columns, times ``g = I - skew(dtheta)/2``
-    (``G`` is the identity elsewhere). ``A = G (I - K H)`` likewise. [P, C: n x n, n x k; S: k x k]
-    """
+    ``G P G^T`` as the attitude rows, then columns, times ``g = I - skew(dtheta)/2`` (``G`` is the
+    identity elsewhere). The same returns; ``A = G (I - K H)`` only ``want_A`` (else None).
+    [P: n x n, H: 3 x n, M: n x 3, R: 3 x 3]"""
+    C = P @ H.T + M  # cov(dx, z)
+    S = H @ C + (H @ M).T + R
+    S = 0.5 * (S + S.T)
+    (i00, i10, i11, i20, i21, i22), Sinv = _chol3_inv(S)
+    y0, y1, y2 = y.tolist()
+    u0, u1, u2 = i00 * y0, i10 * y0 + i11 * y1, i20 * y0 + i21 * y1 + i22 * y2  # L^-1 y
+    nis = u0 * u0 + u1 * u1 + u2 * u2
+    gate = chi2_gate(gate_prob, 3)
+    rep = {"nis": nis, "dof": 3, "gate": gate, "S": S, "H": H, "y": y}
+    if not nis <= gate:
+        return nominal, P, {**rep, "accepted": False, "reason": f"gated: NIS {nis:.3g} > {gate:.3g} (3 dof)"}, None
+    K = C @ Sinv  # eq. 11
+    dx = K @ y  # eq. 12
     KCt = K @ C.T
     P = P - KCt - KCt.T + (K @ S) @ K.T
-    g = _I3 - 0.5 * skew(dx[IDX_TH])
+    g = _reset_block(dx)
     P[IDX_TH] = g @ P[IDX_TH]
     P[:, IDX_TH] = P[:, IDX_TH] @ g.T
-    A = _eye(P.shape[0]) - K @ H
-    A[IDX_TH] = g @ A[IDX_TH]
-    return 0.5 * (P + P.T), A
+    A = None
+    if want_A:
+        A = _eye(P.shape[0]) - K @ H
+        A[IDX_TH] = g @ A[IDX_TH]
+    return inject(nominal, dx), 0.5 * (P + P.T), {**rep, "accepted": True, "reason": "accepted", "dx": dx}, A
 
 
 def _pose_H(U_t: np.ndarray, n: int = N_ERR, sens: np.ndarray | None = None, fix_states: bool = False) -> np.ndarray:
