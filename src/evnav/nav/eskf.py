@@ -26,7 +26,6 @@ import numpy as np
 
 from evnav import frames
 from evnav.messages import IDX_BA, N_ERR, FixReport, ImuSample, NavState, PoseFix
-from evnav.nav import cov_block as cb
 from evnav.nav import strapdown as sd
 from evnav.nav.eskf_checks import check_fix_error, check_nominal, check_P0, check_settings, check_thrust_states
 from evnav.nav.eskf_state import FilterState, copied
@@ -140,7 +139,10 @@ class ErrorStateEKF:
         if nb:
             self._P[self._B, self._B] = fix_error_prior(self._fix_var, self._fix_length, self._fix_order)
         self._P[self._S, self._S] = thrust_scale_sigma**2 * np.eye(ns)
-        self._iB = np.arange(N_ERR, N_ERR + nb)  # the fix-error states' diagonal
+        # the whole transition and process noise of a block: written where they change (_flush), read by
+        # predict_cov and the smoother, never kept by them; the identity and zeros elsewhere stay
+        self._Phi_x, self._Q_x = np.eye(self._nx), np.zeros((self._nx, self._nx))
+        self._diagB = slice(N_ERR * (self._nx + 1), (N_ERR + nb) * (self._nx + 1), self._nx + 1)  # of the flat P
         self._b = np.zeros(nb)  # estimate of the fix-error states
         self._s = np.zeros(ns)  # estimate of the thrust-scale errors
         self.n = float(n)
@@ -354,55 +356,38 @@ class ErrorStateEKF:
         else:
             ax, ay, az = x0.b_a.tolist()
             Phi, Qd, _, _ = _transition(x0, self.n, T, tx, ty, tz, s3 * k - ax, s4 * k - ay, s5 * k - az, noise)
-        if not (self._b.size and self._fix_order == 2):  # the sparse block (cov_block.py)
-            Phi_a = np.zeros((cb.NA, self._nx))
-            Phi_a[:, :N_ERR] = Phi[:cb.NA]
-            rho, Qb = 1.0, None
-            if self._b.size:  # fix error: over the distance flown in the block, fix_error_transition's rho I
-                rho = math.exp(-math.dist(self.x.p_O.tolist(), x0.p_O.tolist()) / self._fix_length)
-                Qb = (1.0 - rho * rho) * self._fix_var
-                self._b = rho * self._b  # = (rho I) @ b, exactly
-            if self._s.size:  # sec. 11: dv' = C_OB F_thr ds, held over the block like the other forces
-                Phi_a[0:6, self._S] = Gam @ (Cm @ (self._sum_thr * k))
-                self._sum_thr = np.zeros_like(self._sum_thr)
-            self._P = cb.propagate(self._P, Phi_a, Qd, self._B, rho, Qb)
-            if self._history is not None:
-                self._history.propagate(self._dense_phi(Phi_a, rho), self.x)
-            if self._thrust_pred:
-                # sec. 10: E[dx s_B^T] <- Phi E[dx s_B^T] + [Gamma C_m; 0] q_s^2
-                c = np.zeros((self._nx, 3)) if self._cxs is None else cb.propagate_cross(self._cxs, Phi_a, self._B, rho)
-                c[0:6] += qs2 * (Gam @ Cm)
-                self._cxs = c
-        else:  # second-order fix error (F_b not diagonal): the dense block
-            Phi_x, Q_x = _eye(self._nx).copy(), np.zeros((self._nx, self._nx))
+        if self._nx > N_ERR:  # the filter's own Phi_x, Q_x: only the entries that change are written
+            Phi_x, Q_x = self._Phi_x, self._Q_x
             Phi_x[:N_ERR, :N_ERR], Q_x[:N_ERR, :N_ERR] = Phi, Qd
-            dist = math.dist(self.x.p_O.tolist(), x0.p_O.tolist())
-            Fb, Qb = fix_error_transition(dist, self._fix_var, self._fix_length, self._fix_order)
-            Phi_x[self._B, self._B], Q_x[self._B, self._B] = Fb, Qb
-            self._b = Fb @ self._b
-            if self._s.size:  # sec. 11, as above
+            if self._b.size:  # fix error: over the distance flown in the block
+                dist = math.dist(self.x.p_O.tolist(), x0.p_O.tolist())
+                if self._fix_order == 1:  # fix_error_transition's rho I and (1 - rho^2) diag(var), on the diagonal
+                    rho = math.exp(-dist / self._fix_length)
+                    Phi_x.reshape(-1)[self._diagB] = rho
+                    Q_x.reshape(-1)[self._diagB] = (1.0 - rho * rho) * self._fix_var
+                    self._b = rho * self._b  # = (rho I) @ b, exactly
+                else:
+                    Fb, Qb = fix_error_transition(dist, self._fix_var, self._fix_length, self._fix_order)
+                    Phi_x[self._B, self._B], Q_x[self._B, self._B] = Fb, Qb
+                    self._b = Fb @ self._b
+            if self._s.size:  # sec. 11: dv' = C_OB F_thr ds, held over the block like the other forces
                 Phi_x[0:6, self._S] = Gam @ (Cm @ (self._sum_thr * k))
                 self._sum_thr = np.zeros_like(self._sum_thr)
             Phi = Phi_x
-            self._P = predict_cov(self._P, Phi, Q_x)
-            if self._history is not None:
-                self._history.propagate(Phi, self.x)
-            if self._thrust_pred:
-                c = np.zeros((self._nx, 3)) if self._cxs is None else Phi @ self._cxs
-                c[0:6] += qs2 * (Gam @ Cm)
-                self._cxs = c
+            self._P = predict_cov(self._P, Phi_x, Q_x)
+        else:
+            self._P = predict_cov(self._P, Phi, Qd)
+        if self._history is not None:
+            self._history.propagate(Phi, self.x)
+        if self._thrust_pred:
+            # sec. 10: E[dx s_B^T] <- Phi E[dx s_B^T] + [Gamma C_m; 0] q_s^2
+            c = np.zeros((self._nx, 3)) if self._cxs is None else Phi @ self._cxs
+            c[0:6] += qs2 * (Gam @ Cm)
+            self._cxs = c
         self._pending = 0
         self._sum = [0.0] * 7
         if not self._thrust_pred:
             self._epoch_if_due()
-
-    def _dense_phi(self, Phi_a: np.ndarray, rho: float) -> np.ndarray:
-        """The whole ``Phi`` of a sparse block (rows ``Phi_a``, ``rho I`` on the fix-error states), for
-        the smoother's record."""
-        Phi = _eye(self._nx).copy()
-        Phi[:cb.NA] = Phi_a
-        Phi[self._iB, self._iB] = rho
-        return Phi
 
     def update_pose(self, fix: PoseFix, *, guard: bool = True) -> FixReport:
         """Fuse a pose fix at the current time (the caller propagates to ``fix.t`` first);

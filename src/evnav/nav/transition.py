@@ -130,31 +130,51 @@ def _model_constants(n: float, dt: float, noise: ProcessNoise):
     return Phi0, Gam, Qr, Qu
 
 
+def _mm3(a, b) -> tuple[float, ...]:
+    """Product of two 3x3 matrices given as row-major 9-sequences of floats (row-major 9-tuple)."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = b
+    return (a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21, a00 * b02 + a01 * b12 + a02 * b22,
+            a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21, a10 * b02 + a11 * b12 + a12 * b22,
+            a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21, a20 * b02 + a21 * b12 + a22 * b22)
+
+
 def _transition(nominal: sd.NominalState, n: float, dt: float, tx: float, ty: float, tz: float,
                 fx: float, fy: float, fz: float, noise: ProcessNoise, q2: float | None = None):
     """``(Phi, Qd, Gamma, C_m)`` of one step from floats: body increment ``(tx, ty, tz)`` [rad], the
     body specific force ``(fx, fy, fz)`` [m/s^2] that drives eq. 5 (``f_m - b_a`` or ``f_cmd``).
     ``q2`` None: accelerometer prediction (sec. 7); else the thrust prediction (sec. 10) with white
-    acceleration of PSD ``q2`` [m^2/s^4/Hz] in O."""
+    acceleration of PSD ``q2`` [m^2/s^4/Hz] in O. The 3x3 blocks are products of floats (few numpy
+    calls: this runs once per covariance block)."""
     qm, _ = sd.attitude_step(nominal.q_OB.tolist(), n, dt, tx, ty, tz)
-    CF = np.array(list(frames.quat_to_dcm_floats(*qm)) + [0.0, -fz, fy, fz, 0.0, -fx, -fy, fx, 0.0]).reshape(2, 3, 3)
-    Cm = CF[0]
-    M = -(Cm @ CF[1])  # -C_m skew(f)
+    c = frames.quat_to_dcm_floats(*qm)
+    c00, c01, c02, c10, c11, c12, c20, c21, c22 = c
+    # M = -C_m skew(f), row i: (c_i2 fy - c_i1 fz, c_i0 fz - c_i2 fx, c_i1 fx - c_i0 fy)
+    M = (c02 * fy - c01 * fz, c00 * fz - c02 * fx, c01 * fx - c00 * fy,
+         c12 * fy - c11 * fz, c10 * fz - c12 * fx, c11 * fx - c10 * fy,
+         c22 * fy - c21 * fz, c20 * fz - c22 * fx, c21 * fx - c20 * fy)
     jr = frames.right_jacobian_floats
-    RJ = np.array(jr(tx, ty, tz) + jr(0.5 * tx, 0.5 * ty, 0.5 * tz)).reshape(4, 3, 3)
-    B = np.empty((3, 9))
-    B[:, 0:3] = M @ RJ[2]
-    B[:, 6:9] = (-0.5 * dt) * (M @ RJ[3])
+    rj, rj2 = jr(tx, ty, tz), jr(0.5 * tx, 0.5 * ty, 0.5 * tz)  # [R^T, Jr] of dtheta and of dtheta/2
+    MR, MJ = _mm3(M, rj2[0:9]), _mm3(M, rj2[9:18])
+    h = -0.5 * dt
     if q2 is None:
         Phi0, Gam, Q0, X = _transition_constants(n, dt, noise)
-        B[:, 3:6] = -Cm
+        ba = (-c00, -c01, -c02, -c10, -c11, -c12, -c20, -c21, -c22)  # Phi_h,ba = -Gamma C_m
     else:
         Phi0, Gam, Q0, Qu = _model_constants(n, dt, noise)
-        B[:, 3:6] = 0.0  # sec. 10: the accelerometer bias does not drive the thrust prediction
+        ba = (0.0,) * 9  # sec. 10: the accelerometer bias does not drive the thrust prediction
+    g = -dt
+    # B = [M R(dth/2)^T, Phi_h,ba's factor, -(dt/2) M Jr(dth/2)]; the attitude rows [R(dth)^T, 0, -dt Jr(dth)]
+    rows = np.array([MR[0], MR[1], MR[2], ba[0], ba[1], ba[2], h * MJ[0], h * MJ[1], h * MJ[2],
+                     MR[3], MR[4], MR[5], ba[3], ba[4], ba[5], h * MJ[3], h * MJ[4], h * MJ[5],
+                     MR[6], MR[7], MR[8], ba[6], ba[7], ba[8], h * MJ[6], h * MJ[7], h * MJ[8],
+                     rj[0], rj[1], rj[2], 0.0, 0.0, 0.0, g * rj[9], g * rj[10], g * rj[11],
+                     rj[3], rj[4], rj[5], 0.0, 0.0, 0.0, g * rj[12], g * rj[13], g * rj[14],
+                     rj[6], rj[7], rj[8], 0.0, 0.0, 0.0, g * rj[15], g * rj[16], g * rj[17]]).reshape(2, 3, 9)
     Phi = Phi0.copy()
-    Phi[0:6, 6:15] = Gam @ B
-    Phi[IDX_TH, IDX_TH] = RJ[0]
-    Phi[IDX_TH, IDX_BG] = -dt * RJ[1]
+    Phi[0:6, 6:15] = Gam @ rows[0]
+    Phi[IDX_TH, 6:15] = rows[1]
+    Cm = np.array(c).reshape(3, 3)
     Qd = Q0.copy()
     if q2 is None:
         Xc = X @ Cm
