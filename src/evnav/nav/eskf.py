@@ -142,6 +142,8 @@ class ErrorStateEKF:
         # the whole transition and process noise of a block: written where they change (_flush), read by
         # predict_cov and the smoother, never kept by them; the identity and zeros elsewhere stay
         self._Phi_x, self._Q_x = np.eye(self._nx), np.zeros((self._nx, self._nx))
+        self._H_acc = np.zeros((3, self._nx))  # the accelerometer update's H without the thrust-scale columns
+        self._H_acc[:, IDX_BA] = np.eye(3)
         self._diagB = slice(N_ERR * (self._nx + 1), (N_ERR + nb) * (self._nx + 1), self._nx + 1)  # of the flat P
         self._b = np.zeros(nb)  # estimate of the fix-error states
         self._s = np.zeros(ns)  # estimate of the thrust-scale errors
@@ -437,8 +439,8 @@ class ErrorStateEKF:
         given = [v is not None for v in (f_mean_B, f_cmd_mean_B, T)]
         if not any(given):
             T = E
-            fm = np.array(a[0:3]) / E
-            fc = np.array(a[3:6]) / E
+            fm = (a[0] / E, a[1] / E, a[2] / E)  # the block means, on floats
+            fc = (a[3] / E, a[4] / E, a[5] / E)
         elif all(given):
             T = float(T)
             if not (math.isfinite(T) and T > 0.0):
@@ -446,8 +448,8 @@ class ErrorStateEKF:
             if T > E + 1e-6:
                 raise ValueError(f"accelerometer block T={T!r} s is longer than the {E:.6g} s since the previous "
                                  "accelerometer update (blocks must not overlap)")
-            fm = np.array(sd.force_floats(f_mean_B))
-            fc = np.array(sd.force_floats(f_cmd_mean_B))
+            fm = sd.force_floats(f_mean_B)
+            fc = sd.force_floats(f_cmd_mean_B)
         else:
             raise ValueError("update_accel takes all of f_mean_B, f_cmd_mean_B, T or none of them")
         noise = self.noise
@@ -455,14 +457,14 @@ class ErrorStateEKF:
         var_s = noise.q_model**2 * E + noise.thrust_frac_sigma**2 * noise.thrust_corr_s * a[6]
         R = ((noise.sigma_a**2 + var_s / E) / T) * _I3
         M = self._cxs / E  # sec. 10: E[dx nu^T], nu = e_bar + n_bar
-        H = np.zeros((3, self._nx))
-        H[:, IDX_BA] = _I3
+        H = self._H_acc.copy()
         if self._s.size:  # sec. 11: the sensed force also carries the thrust-scale errors
             if given[0]:
                 raise ValueError("with thrust-scale states update_accel takes no arguments (the filter's own block)")
             H[:, self._S] = self._acc_thr / E
         x = self.x
-        z = fm - fc - x.b_a
+        bx, by, bz = x.b_a.tolist()
+        z = np.array([fm[0] - fc[0] - bx, fm[1] - fc[1] - by, fm[2] - fc[2] - bz])
         self.x, self._P, rep, A = kalman_update3(x, self._P, z, H, R, self.update_kw["gate_prob"], M,
                                                  want_A=self._history is not None)
         if rep["accepted"]:
