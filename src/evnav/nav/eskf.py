@@ -139,12 +139,9 @@ class ErrorStateEKF:
         if nb:
             self._P[self._B, self._B] = fix_error_prior(self._fix_var, self._fix_length, self._fix_order)
         self._P[self._S, self._S] = thrust_scale_sigma**2 * np.eye(ns)
-        # the whole transition and process noise of a block: written where they change (_flush), read by
-        # predict_cov and the smoother, never kept by them; the identity and zeros elsewhere stay
-        self._Phi_x, self._Q_x = np.eye(self._nx), np.zeros((self._nx, self._nx))
         self._H_acc = np.zeros((3, self._nx))  # the accelerometer update's H without the thrust-scale columns
         self._H_acc[:, IDX_BA] = np.eye(3)
-        self._diagB = slice(N_ERR * (self._nx + 1), (N_ERR + nb) * (self._nx + 1), self._nx + 1)  # of the flat P
+        self._diagB = slice(N_ERR * (self._nx + 1), (N_ERR + nb) * (self._nx + 1), self._nx + 1)  # fix-error diagonal, flat
         self._b = np.zeros(nb)  # estimate of the fix-error states
         self._s = np.zeros(ns)  # estimate of the thrust-scale errors
         self.n = float(n)
@@ -358,8 +355,8 @@ class ErrorStateEKF:
         else:
             ax, ay, az = x0.b_a.tolist()
             Phi, Qd, _, _ = _transition(x0, self.n, T, tx, ty, tz, s3 * k - ax, s4 * k - ay, s5 * k - az, noise)
-        if self._nx > N_ERR:  # the filter's own Phi_x, Q_x: only the entries that change are written
-            Phi_x, Q_x = self._Phi_x, self._Q_x
+        if self._nx > N_ERR:
+            Phi_x, Q_x = _eye(self._nx).copy(), np.zeros((self._nx, self._nx))
             Phi_x[:N_ERR, :N_ERR], Q_x[:N_ERR, :N_ERR] = Phi, Qd
             if self._b.size:  # fix error: over the distance flown in the block
                 dist = math.dist(self.x.p_O.tolist(), x0.p_O.tolist())
