@@ -18,6 +18,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from evnav.config import load_config, override
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "src" / "evnav" / "scenarios"
@@ -43,6 +45,10 @@ def fly(scenario: str, seed: int, out: Path) -> None:
     write_points_npz(out / "points.npz", ins.points, ins.summary["profiles_n"], ins.summary["profiles_unplaced"])
     (out / "pieces.json").write_text(json.dumps(getattr(setup.path, "pieces", [])))
     (out / "summary.json").write_text(json.dumps(nan_to_null({"scenario": scenario, **res.summary}), indent=1))
+    # the true and estimated poses at every step (the pose jitter along the normal: benchmarks/detect_physics.py)
+    log = outcome.recorder.to_log()
+    np.savez_compressed(out / "poses.npz", T_OT=setup.T_OT, T_BS=setup.navigator.T_BS,
+                        **{f"{k}_{f}": log[k][f] for k in ("truth", "nav") for f in ("t", "p_O", "q_OB")})
 
 
 def _variant(base, text: str):

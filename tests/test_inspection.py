@@ -250,12 +250,12 @@ def test_ray_cast_placement_gives_the_closest_point_product_on_the_plate(scene):
 
 
 def test_pieces_of_one_defect_merge_at_their_point_weighted_centre():
-    from evnav.inspection.detect import Detection, _drop_rims
+    from evnav.inspection.detect import Detection, merge
 
     a = Detection(1.0, 0.0, 0.0, size_mm=20.0, depth_mm=3.0, confidence=0.9, n_points=300, n_bins=10)
     b = Detection(1.0, 0.015, 0.0, size_mm=20.0, depth_mm=3.0, confidence=0.8, n_points=100, n_bins=4)
     for order in ([a, b], [b, a]):  # equally deep: the order they come in must not move the centre
-        (m,) = _drop_rims(order)
+        (m,) = merge(order)
         assert m.n_points == 400 and m.n_bins == 14
         assert np.allclose(m.centre_T, [1.0, 0.015 * 100 / 400, 0.0], atol=1e-15)
         assert m.size_mm == pytest.approx(15.0 + 20.0)

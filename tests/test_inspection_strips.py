@@ -133,7 +133,8 @@ def test_a_model_step_moved_by_the_pose_is_no_detection(clear_m, expect_none):
     p = np.column_stack([x + 0.004, y, z + rng.normal(0.0, NOISE_M, x.size)])
     pts, _ = _placed(model, p, np.zeros(x.size), None)
     region = Region((-0.08, -0.05, -0.01), (0.08, 0.05, 0.01), (0.0, 0.0, 1.0), 30.0)
-    res = build_product(model, InspectionParams(step_clear_m=clear_m), region, pts, 1, 0)
+    # the features of every face would mask the seam's walls too: the step mask alone is tested here
+    res = build_product(model, InspectionParams(step_clear_m=clear_m, features_all_faces=False), region, pts, 1, 0)
     assert (len(res.detections) == 0) == expect_none
     if expect_none:  # the mask covers the edges and little more: most of the area is still tested
         assert res.summary["tested_area_m2"] > 0.5 * res.summary["region_area_m2"]

@@ -594,6 +594,21 @@ class InspectionConfig(_Model):
         description="damage is not sought this close to the model's step edges (the pose's 3-sigma along the "
                     "surface; 0: no mask) [mm]",
     )
+    detect_per_strip: StrictBool = Field(
+        True,
+        description="test each survey strip's points against that strip's own reference and merge the strips' "
+                    "detections (the step left between strips never enters a reference: docs/inspection.md sec. 5)",
+    )
+    strip_merge_mm: Float = Field(
+        15.0, ge=0.0, le=500.0, json_schema_extra=EXPERT,
+        description="with detect_per_strip, detections of one sign from two strips this close are one defect (the "
+                    "strips' placements differ along the surface by the pose error, which the registration leaves) [mm]",
+    )
+    features_all_faces: StrictBool = Field(
+        True,
+        description="the model's edges and small features are found over every face near the region, not only "
+                    "the region's own (whose cone leaves out a handrail's walls, a bolt's sides: docs/inspection.md sec. 5)",
+    )
 
     @model_validator(mode="after")
     def _range(self):

@@ -32,6 +32,7 @@ from evnav.inspection.cells import CellGrid, components, neighbours_26, pack, vo
 from evnav.inspection.placement import PlacedPoints
 
 Z95 = 1.96
+CREASE_DEG = 10.0  # a cell whose model normals turn by more is an edge or a small feature [deg]
 
 
 @dataclass(frozen=True)
@@ -151,15 +152,18 @@ def robust_sigma(r: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(r - np.median(r)))) if r.size else math.nan
 
 
-def smooth_cells(grid: CellGrid, clear_m: float, crease_deg: float = 10.0) -> np.ndarray:
+def smooth_cells(grid: CellGrid, clear_m: float, crease_deg: float = CREASE_DEG,
+                 features_T: np.ndarray | None = None) -> np.ndarray:
     """Cells farther than ``clear_m`` [m] from any cell whose model normals turn by more than
     ``crease_deg`` [deg] (an edge, a bolt, a handrail, a seam): where the model is one smooth surface.
     Near such a feature the navigator's pose error moves the points across it and the deviation there
-    is the feature's, not damage (a 5 mm pose error beside a 10 mm bolt reads as a 10 mm bump)."""
+    is the feature's, not damage (a 5 mm pose error beside a 10 mm bolt reads as a 10 mm bump).
+    ``features_T`` (K, 3) [m]: more feature cells' centres (the model's beyond the region's faces)."""
     feat = np.flatnonzero(grid.crease_deg > crease_deg)
+    pts = grid.centre_T[feat] if features_T is None else np.vstack([grid.centre_T[feat], features_T])
     ok = np.ones(grid.n, bool)
-    if feat.size:
-        near = cKDTree(grid.centre_T[feat]).query(grid.centre_T, distance_upper_bound=clear_m + 0.5 * grid.size_m)[0]
+    if len(pts):
+        near = cKDTree(pts).query(grid.centre_T, distance_upper_bound=clear_m + 0.5 * grid.size_m)[0]
         ok = ~np.isfinite(near)
         ok[feat] = False
     return ok
@@ -229,7 +233,10 @@ def detect(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray,
     cp = pts.cp_T[sel]
     res = pts.dev[sel] - ref[p_idx] - np.einsum("ij,ij->i", grad[p_idx], cp - grid.centre_T[p_idx])
     s_pref = s_ref[p_idx]
-    info = {"sigma_ref_m": sigma_ref, "damaged_mask": damaged}
+    # per point, NaN where untested: the residual and the reference's error (diagnostics)
+    info = {"sigma_ref_m": sigma_ref, "damaged_mask": damaged, "residual_m": np.full(pts.n, np.nan),
+            "s_ref_pt_m": np.full(pts.n, np.nan)}
+    info["residual_m"][sel], info["s_ref_pt_m"][sel] = res, s_pref
     if res.size == 0 or not np.isfinite(sigma_ref):
         return [], info
     ijk = voxel_keys(cp, bin_m)
@@ -263,10 +270,10 @@ def detect(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray,
             d = _describe(comp, n, mu, s2_pt, pos, bin_m, s_bref, reg_m)
             if d is not None and d[1] >= z_min:
                 out.append(d[0])
-    return _drop_rims(out), info
+    return merge(out), info
 
 
-def _drop_rims(found: list[Detection]) -> list[Detection]:
+def merge(found: list[Detection]) -> list[Detection]:
     """Deepest first: a detection of the other sign centred within the size of a deeper one is its lip
     (a crater's raised rim is a ring out to one diameter from its centre, docs/damage.md, seen in pieces)
     and is dropped; one of the same sign whose footprint overlaps a deeper one's is a piece of it and is

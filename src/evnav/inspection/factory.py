@@ -45,6 +45,8 @@ def inspection_params(cfg, rig_range_m: tuple[float, float]) -> InspectionParams
         strip_knot_s=cfg.strip_knot_s, strip_sigma_offset_m=cfg.strip_sigma_offset_mm * 1e-3,
         strip_sigma_tilt_rad=float(np.radians(cfg.strip_sigma_tilt_deg)),
         step_min_m=cfg.step_min_mm * 1e-3, step_clear_m=cfg.step_clear_mm * 1e-3,
+        detect_per_strip=cfg.detect_per_strip, features_all_faces=cfg.features_all_faces,
+        strip_merge_m=cfg.strip_merge_mm * 1e-3,
     )
     return params
 

@@ -10,14 +10,14 @@ span (one cell around it), so a single pass is judged over the strip it flew, no
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from evnav.geometry.region import region_faces
 from evnav.geometry.shape import ShapeModel
 from evnav.inspection.cells import SAMPLES_PER_CELL, CellGrid, cell_grid, pack, sample_faces, voxel_keys
-from evnav.inspection.detect import Detection, detect, near, plane_reference, smooth_cells, step_cells
+from evnav.inspection.detect import CREASE_DEG, Detection, detect, merge, near, plane_reference, smooth_cells, step_cells
 from evnav.inspection.placement import PlacedPoints, ProfilePlacer
 from evnav.inspection.strips import StripCorrection, register_strips, step_rms, strip_labels
 from evnav.inspection.surface_map import CellMap, Gap, cell_map, gaps, good_points, point_cells
@@ -61,6 +61,9 @@ class InspectionParams:
     strip_sigma_tilt_rad: float = 1e-4
     step_min_m: float = 0.001
     step_clear_m: float = 0.01
+    detect_per_strip: bool = True
+    features_all_faces: bool = True
+    strip_merge_m: float = 0.015
 
 
 @dataclass
@@ -76,6 +79,8 @@ class InspectionResult:
     points: PlacedPoints
     summary: dict = field(default_factory=dict)
     strips: list[StripCorrection] = field(default_factory=list)
+    # per point: residual_m, s_ref_pt_m (NaN: untested), idx, good, sure; per cell: smooth (diagnostics)
+    detail: dict = field(default_factory=dict)
 
 
 class Inspector:
@@ -130,7 +135,8 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
     grid = region_grid(model, p, region, pts)
     idx = point_cells(grid, pts)
     good = good_points(pts, p.max_incidence_deg, p.range_m)
-    smooth = smooth_cells(grid, p.feature_clear_m)
+    feats = context_features(model, grid, p) if p.features_all_faces else None
+    smooth = smooth_cells(grid, p.feature_clear_m, features_T=feats)
     if p.step_clear_m > 0:  # the model's own steps, moved by the pose error, are not damage
         smooth &= ~near(grid, step_cells(grid, p.step_min_m), p.step_clear_m)
     strips: list[StripCorrection] = []
@@ -142,9 +148,10 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
     cm = cell_map(grid, pts, idx, good, p.min_density_per_mm2)
     # damage is sought with the points placed well enough along the normal (not a converging start)
     sure = good & (pts.sigma_n <= p.max_pose_sigma_m)
-    cs = cell_map(grid, pts, idx, sure, p.min_density_per_mm2)
-    found, info = detect(grid, pts, idx, sure, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
-                         bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=smooth)
+    labels = None
+    if p.detect_per_strip and strip_starts_s is not None and len(strip_starts_s) > 1:
+        labels = strip_labels(pts.t, strip_starts_s)
+    found, info = find_damage(grid, pts, idx, sure, smooth, p, labels)
     # as-built: a local plane of the cell means over asbuilt_radius (a low-pass without the bias a
     # plain mean has at a swath's edge on a sloping field), the damaged cells left out
     w = (np.isfinite(cm.mean_dev) & (cm.good >= 5)).astype(float)
@@ -169,7 +176,78 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
         summary.update(strips_n=len(strips), strips_registered_n=int(sum(c.overlap_cells > 0 and c.offset_mm != 0.0
                                                                          for c in strips)),
                        strip_step_before_rms_mm=step_rms(strips, after=False), strip_step_rms_mm=step_rms(strips))
-    return InspectionResult(grid, cm, asb, holes, found, pts, summary, strips)
+    detail = {k: info[k] for k in ("residual_m", "s_ref_pt_m")}
+    detail.update(idx=idx, good=good, sure=sure, smooth=smooth)
+    return InspectionResult(grid, cm, asb, holes, found, pts, summary, strips, detail)
+
+
+def context_features(model: ShapeModel, grid: CellGrid, p: InspectionParams) -> np.ndarray:
+    """Centres [m] of the cells where the model's normals turn by more than 10 degrees (an edge, a bolt, a
+    handrail's bar or foot, a seam), over every face near the region, not only the region's own: the
+    region's cone leaves out a feature's walls, so its own cells show no crease where a bar's top, a foot or
+    a bolt head meets them (docs/inspection.md sec. 5)."""
+    if grid.n == 0:
+        return np.zeros((0, 3))
+    pad = p.feature_clear_m + grid.size_m
+    lo, hi = grid.centre_T.min(axis=0) - pad, grid.centre_T.max(axis=0) + pad
+    ctx = cell_grid(model, region_faces(model, lo, hi), grid.size_m, box_T=(lo, hi))
+    return ctx.centre_T[ctx.crease_deg > CREASE_DEG]
+
+
+def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.ndarray, smooth: np.ndarray,
+                p: InspectionParams, labels: np.ndarray | None = None) -> tuple[list[Detection], dict]:
+    """Detections and :func:`detect`'s map-level numbers over the points ``sure``; with ``labels`` (each
+    point's strip) each strip is tested against its own reference (its own pose error: the step between
+    strips, which the registration leaves at 0.2-0.3 mm, never enters a plane or a bin) and the strips'
+    detections are merged where their footprints overlap (:func:`evnav.inspection.detect.merge`)."""
+    if labels is None:  # one reference over all the points
+        cs = cell_map(grid, pts, idx, sure, p.min_density_per_mm2)
+        return detect(grid, pts, idx, sure, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
+                      bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=smooth)
+    groups = [sure & (labels == k) for k in np.unique(labels)]
+    found, info = [], {"damaged_mask": np.zeros(grid.n, bool), "residual_m": np.full(pts.n, np.nan),
+                       "s_ref_pt_m": np.full(pts.n, np.nan)}
+    s_ref, s_pt, w = [], [], []
+    for m in groups:
+        cs = cell_map(grid, pts, idx, m, p.min_density_per_mm2)
+        f, inf = detect(grid, pts, idx, m, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
+                        bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=smooth)
+        found.append(f)
+        info["damaged_mask"] |= inf["damaged_mask"]
+        t = np.isfinite(inf["residual_m"])
+        info["residual_m"][t], info["s_ref_pt_m"][t] = inf["residual_m"][t], inf["s_ref_pt_m"][t]
+        if np.isfinite(inf["sigma_ref_m"]) and t.any():
+            s_ref.append(inf["sigma_ref_m"])
+            s_pt.append(inf.get("sigma_point_m", np.nan))
+            w.append(float(t.sum()))
+    # the groups' own scatters pooled, weighted by their tested points
+    ok = bool(w) and np.all(np.isfinite(s_pt))
+    info["sigma_ref_m"] = float(np.sqrt(np.average(np.square(s_ref), weights=w))) if ok else float("nan")
+    info["sigma_point_m"] = float(np.sqrt(np.average(np.square(s_pt), weights=w))) if ok else float("nan")
+    return merge(merge_strips(found, p.strip_merge_m)), info
+
+
+def merge_strips(per_strip: list[list[Detection]], reach_m: float) -> list[Detection]:
+    """One list of the strips' detections: deepest first, one of the same sign from another strip whose
+    centre lies within ``reach_m`` [m] (or their half-sizes) of a deeper one is the same defect, placed by
+    another strip's pose (the registration corrects the strips along the normal, not along the surface: two
+    strips' placements of one crater in their overlap lie 10-12 mm apart on survey-patch) and is merged into
+    it (centre point-weighted, the deeper one's depth)."""
+    tagged = sorted(((k, d) for k, ds in enumerate(per_strip) for d in ds), key=lambda kd: -abs(kd[1].depth_mm))
+    kept: list[tuple[set, Detection]] = []
+    for k, d in tagged:
+        for i, (ks, e) in enumerate(kept):
+            dist = float(np.linalg.norm(e.centre_T - d.centre_T))
+            if k not in ks and np.sign(e.depth_mm) == np.sign(d.depth_mm) and \
+                    dist < max(reach_m, 0.5e-3 * (e.size_mm + d.size_mm)):
+                n = e.n_points + d.n_points
+                c = (e.n_points * e.centre_T + d.n_points * d.centre_T) / n
+                kept[i] = (ks | {k}, replace(e, **dict(zip(("x_T_m", "y_T_m", "z_T_m"), map(float, c))), n_points=n,
+                                             n_bins=e.n_bins + d.n_bins, confidence=max(e.confidence, d.confidence)))
+                break
+        else:
+            kept.append(({k}, d))
+    return [d for _, d in kept]
 
 
 def concat_points(parts: list[PlacedPoints]) -> PlacedPoints:
