@@ -34,6 +34,22 @@ def running_mean(x: np.ndarray, w: int) -> np.ndarray:
     return (c[hi] - c[lo]) / (hi - lo)
 
 
+def along_profile(pts_T: np.ndarray, inv: np.ndarray, n: int) -> np.ndarray:
+    """Each point's signed distance [m] from its profile's centroid along the profile's principal direction,
+    oriented as the profiles' common one (``inv`` the profile index of each point, ``n`` profiles)."""
+    cnt = np.maximum(np.bincount(inv, minlength=n), 1).astype(float)
+    c = np.stack([np.bincount(inv, pts_T[:, k], n) for k in range(3)], 1) / cnt[:, None]
+    d = pts_T - c[inv]
+    S = np.empty((n, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            S[:, i, j] = S[:, j, i] = np.bincount(inv, d[:, i] * d[:, j], n)
+    u = np.linalg.eigh(S)[1][:, :, -1]  # the largest eigenvalue's vector: the stripe's direction
+    ref = np.linalg.eigh(S.sum(axis=0))[1][:, -1]  # one sign for all: the slopes of a series compare
+    u *= np.where(u @ ref < 0.0, -1.0, 1.0)[:, None]
+    return np.einsum("ij,ij->i", d, u[inv])
+
+
 def bowl(D: float, d: float, rim_frac: float = 0.2) -> tuple[float, float]:
     """Radius [m] where a crater's bowl crosses the original surface and its mean depth [m] inside it:
     ``z = -d + (d + h) (r/R)^2`` is 0 at ``r0 = R sqrt(d / (d + h))``; over the disc ``r < r0`` its mean is
@@ -49,7 +65,6 @@ def main() -> None:
     a = ap.parse_args()
     from evnav.inspection.factory import strip_starts
     from evnav.inspection.files import read_points_npz
-    from evnav.inspection.levelling import along_profile
     from evnav.inspection.strips import strip_labels
 
     pts, _, _ = read_points_npz(a.folder / "points.npz")
@@ -84,9 +99,10 @@ def main() -> None:
         hp = np.concatenate([off[plab == k] - running_mean(off[plab == k], w) for k in np.unique(plab)])
         hs = np.concatenate([slope[plab == k] - running_mean(slope[plab == k], w) for k in np.unique(plab)])
         rows[L_mm] = float(np.sqrt(np.mean(hp**2)))
-        print(f"  offsets high-passed at {L_mm:4d} mm ({w:4d} profiles): RMS {rows[L_mm] * 1e3:.4f} mm; "
-              f"slopes {np.sqrt(np.mean(hs**2)) * 1e6:.1f} urad (x 49 mm swath edge: "
-              f"{np.sqrt(np.mean(hs**2)) * 0.049 * 1e3:.4f} mm)")
+        rs = 1.4826 * float(np.median(np.abs(hs)))  # robust: a few short profiles (a rail, an edge) fit badly
+        print(f"  offsets high-passed at {L_mm:4d} mm ({w:4d} profiles): RMS {rows[L_mm] * 1e3:.4f} mm "
+              f"(robust {1.4826 * np.median(np.abs(hp)) * 1e3:.4f}); slopes RMS {np.sqrt(np.mean(hs**2)) * 1e6:.1f} "
+              f"urad, robust {rs * 1e6:.1f} urad (x 49 mm, the swath's edge: {rs * 0.049 * 1e3:.4f} mm)")
     d1 = np.concatenate([np.diff(off[plab == k]) for k in np.unique(plab)])
     sj = float(np.sqrt(np.mean(d1**2) / 2))
     print(f"  profile-to-profile: RMS of first differences / sqrt 2 = {sj * 1e3:.4f} mm")
