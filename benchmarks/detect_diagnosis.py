@@ -135,7 +135,8 @@ def main() -> None:
     pts, n_prof, n_unpl = read_points_npz(a.folder / "points.npz")
     starts = strip_starts(json.loads((a.folder / "pieces.json").read_text()))
     p = st._variant(inspection_params(cfg.inspection, (setup.rig.range_min_m, setup.rig.range_max_m)), a.variant)
-    res = build_product(setup.model, p, inspection_region(cfg.survey.region), pts, n_prof, n_unpl, starts)
+    res = build_product(setup.model, p, inspection_region(cfg.survey.region), pts, n_prof, n_unpl, starts,
+                        keep_detail=True)
     s = score(res, setup.asbuilt, setup.damage)
     print(json.dumps({k: s[k] for k in ("true_positives", "false_alarms_n", "false_alarms_per_m2", "depth_err_rms_mm")}),
           "sigma_ref", res.summary["reference_sigma_mm"], "sigma_pt", res.summary["point_sigma_mm"])

@@ -128,10 +128,12 @@ def region_grid(model: ShapeModel, p: InspectionParams, region: Region | None, p
 
 
 def build_product(model: ShapeModel, p: InspectionParams, region: Region | None, pts: PlacedPoints,
-                  profiles_n: int, profiles_unplaced: int, strip_starts_s=None) -> InspectionResult:
+                  profiles_n: int, profiles_unplaced: int, strip_starts_s=None, *,
+                  keep_detail: bool = False) -> InspectionResult:
     """The product of the placed points ``pts`` (one flight's, or several sorties' together:
     :func:`concat_points`): map, coverage, gaps, as-built map, detections and the summary numbers; with
-    ``strip_starts_s`` [s] (and ``p.register_strips``) each strip registered to those before it first."""
+    ``strip_starts_s`` [s] (and ``p.register_strips``) each strip registered to those before it first;
+    ``keep_detail``: the result's ``detail`` holds the detection's per-point residuals (diagnostics)."""
     grid = region_grid(model, p, region, pts)
     idx = point_cells(grid, pts)
     good = good_points(pts, p.max_incidence_deg, p.range_m)
@@ -176,8 +178,10 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
         summary.update(strips_n=len(strips), strips_registered_n=int(sum(c.overlap_cells > 0 and c.offset_mm != 0.0
                                                                          for c in strips)),
                        strip_step_before_rms_mm=step_rms(strips, after=False), strip_step_rms_mm=step_rms(strips))
-    detail = {k: info[k] for k in ("residual_m", "s_ref_pt_m")}
-    detail.update(idx=idx, good=good, sure=sure, smooth=smooth)
+    detail = {}
+    if keep_detail:  # two floats a point more (200 MB on a survey's 12 million points): diagnostics only
+        detail = {k: info[k] for k in ("residual_m", "s_ref_pt_m")}
+        detail.update(idx=idx, good=good, sure=sure, smooth=smooth)
     return InspectionResult(grid, cm, asb, holes, found, pts, summary, strips, detail)
 
 
