@@ -278,7 +278,7 @@ class ErrorStateEKF:
         self._acc_thr = np.zeros((3, self._s.size))  # per-thruster commanded specific force dt
         self._cxs = None  # E[dx s_B^T] (nx3), s_B the sensed acceleration error integrated over the block
 
-    def predict(self, imu: ImuSample, f_cmd_B=None, f_thr_B=None) -> None:
+    def predict(self, imu: ImuSample, f_cmd_B=None, f_thr_B=None, *, checked: bool = False) -> None:
         """Propagate the nominal state with one IMU sample (eq. 5-6) and, per block, ``P`` (eq. 10).
 
         ``f_cmd_B`` [m/s^2] (3,): mean commanded specific force over the sample interval in B (thruster
@@ -286,11 +286,12 @@ class ErrorStateEKF:
         prediction only (ignored by "imu"). Instead of it, ``f_thr_B`` (3, N): each thruster's share
         (:meth:`ThrustModel.thruster_specific_forces`); the prediction then uses
         ``f_thr_B (1 + s^)`` with the estimated thrust-scale errors, and the thrust-scale states (if
-        any) learn from the sample (docs/conventions.md, sec. 11).
+        any) learn from the sample (docs/conventions.md, sec. 11). ``checked``: ``imu`` passed
+        :meth:`ImuSample.check` (the navigator's door), its vectors are not checked again.
         """
         x0 = self.x
         dt = sd.step_dt(x0.t, imu)
-        wx, wy, wz, fx, fy, fz = sd.imu_floats(imu)
+        wx, wy, wz, fx, fy, fz = sd.imu_floats(imu, checked)
         gx, gy, gz = x0.b_g.tolist()
         tx, ty, tz = (wx - gx) * dt, (wy - gy) * dt, (wz - gz) * dt
         idle = None  # (cx, cy, cz, f_sq) of a read-only f_thr_B seen before with no thruster fired

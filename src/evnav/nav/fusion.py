@@ -55,11 +55,12 @@ class Checkpoint:
 
 
 def predict(ekf: ErrorStateEKF, thrust_model: ThrustModel | None, imu: ImuSample) -> None:
-    """One prediction step; in the model prediction driven by the commanded thrust over the sample."""
+    """One prediction step; in the model prediction driven by the commanded thrust over the sample.
+    ``imu`` passed :meth:`ImuSample.check` (every sample in the buffer came through the navigator's door)."""
     if ekf.prediction == "thrust":
-        ekf.predict(imu, f_thr_B=thrust_model.thruster_specific_forces(imu.t - imu.dt, imu.t))
+        ekf.predict(imu, f_thr_B=thrust_model.thruster_specific_forces(imu.t - imu.dt, imu.t), checked=True)
     else:
-        ekf.predict(imu)
+        ekf.predict(imu, checked=True)
 
 
 def command(ekf: ErrorStateEKF, thrust_model: ThrustModel | None, cmd: ThrusterCommand) -> dict | None:
@@ -103,6 +104,7 @@ class DelayedFusion:
 
     # ---------------------------------------------------------------- inputs
     def predict(self, imu: ImuSample) -> None:
+        """Predict over ``imu``, checked by the caller (:meth:`ImuSample.check`), and buffer it."""
         predict(self.ekf, self.thrust_model, imu)
         self._events.append(Event("imu", float(imu.t), imu))
         self.record_pose()

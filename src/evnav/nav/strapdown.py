@@ -148,9 +148,12 @@ def step_dt(state_t: float, imu: ImuSample) -> float:
     return round_dt(dt)
 
 
-def imu_floats(imu: ImuSample) -> tuple[float, float, float, float, float, float]:
-    """``(wx, wy, wz, fx, fy, fz)`` of a sample; ``ValueError`` naming the field if not finite or not (3,)."""
+def imu_floats(imu: ImuSample, checked: bool = False) -> tuple[float, float, float, float, float, float]:
+    """``(wx, wy, wz, fx, fy, fz)`` of a sample; ``ValueError`` naming the field if not finite or not (3,).
+    ``checked``: the sample passed :meth:`ImuSample.check` (the navigator's door): not checked again."""
     w, f = imu.omega_IB_B, imu.f_B
+    if checked:
+        return (*w.tolist(), *f.tolist())
     if w.shape != (3,):
         raise ValueError(f"IMU sample omega_IB_B has shape {w.shape}, expected (3,)")
     if f.shape != (3,):
