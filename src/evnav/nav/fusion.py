@@ -67,13 +67,12 @@ def command(ekf: ErrorStateEKF, thrust_model: ThrustModel | None, cmd: ThrusterC
     """A command starts: the model prediction first fuses the accelerometers over the period that
     ended; returns that update's report (None without one). The command is checked before anything
     changes."""
-    if thrust_model is not None:
-        thrust_model.propellant_for(cmd)
+    used_kg = None if thrust_model is None else thrust_model.propellant_for(cmd)
     rep = None
     if ekf.prediction == "thrust" and ekf.accel_block_s > 0.0:
-        rep = ekf.update_accel()
+        rep = ekf.update_accel()  # the thrust model's state is untouched: used_kg still holds
     if thrust_model is not None:
-        thrust_model.command(cmd)
+        thrust_model.command(cmd, used_kg)
     return rep
 
 

@@ -79,10 +79,11 @@ class ThrustModel:
                              f"model has {left:.6g} kg left (mass estimate {self.mass_kg:.6g} kg)")
         return used
 
-    def command(self, cmd: ThrusterCommand) -> None:
+    def command(self, cmd: ThrusterCommand, used_kg: float | None = None) -> None:
         """A new command takes over from its start time; its propellant leaves the mass estimate.
-        Checked first (:meth:`propellant_for`): a refused command changes nothing."""
-        used = self.propellant_for(cmd)
+        Checked first (:meth:`propellant_for`): a refused command changes nothing. ``used_kg``: what
+        :meth:`propellant_for` returned for ``cmd`` in this model's present state (not checked again)."""
+        used = self.propellant_for(cmd) if used_kg is None else used_kg
         self._cmd = cmd
         on = cmd.on_time_s
         self._end_max = float(cmd.t + on.max()) if on.size else -np.inf  # = max of cmd.t + on (rounding is monotone)
