@@ -22,6 +22,7 @@ the buffer. Every input is checked before anything changes: a refused one leaves
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -207,7 +208,10 @@ class Navigator:
         return self.ekf.nav_state(self.status())
 
     def status(self) -> str:
-        sig = float(np.sqrt(np.max(np.diag(self.ekf.P)[IDX_P])))
+        # sqrt(max(diag P[IDX_P])) on floats: a NaN or a negative variance gives NaN, as np.sqrt(np.max(...)) did
+        d = self.ekf.P.diagonal()[IDX_P].tolist()
+        m = max(d)
+        sig = math.sqrt(m) if m >= 0.0 and not any(map(math.isnan, d)) else math.nan
         if sig > self.lost_sigma_m or self._rejections_in_row >= self.lost_rejections:
             return "lost"
         if sig > self.degraded_sigma_m or self.ekf.t - self._last_accept_t > 5.0 * self.scan_window_s:
