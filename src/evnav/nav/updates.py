@@ -12,7 +12,8 @@ import math
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg.lapack import dpotrf as _dpotrf
+from scipy.linalg.lapack import dpotrs as _dpotrs
 from scipy.stats import chi2
 
 from evnav.frames import _EPS_ANGLE, log_quat, quat_conj, quat_mul
@@ -61,8 +62,9 @@ def inject(nominal: sd.NominalState, dx: np.ndarray) -> sd.NominalState:
 
 def error_state(nominal: sd.NominalState, truth: sd.NominalState) -> np.ndarray:
     """``truth ⊖ nominal`` (15,): the error state that :func:`inject` would add to reach the truth."""
+    pw, px, py, pz = nominal.q_OB.tolist()  # quat_mul(quat_conj(q^), q) on floats: the same operations
     return np.concatenate([truth.p_O - nominal.p_O, truth.v_O - nominal.v_O,
-                           log_quat(quat_mul(quat_conj(nominal.q_OB), truth.q_OB)),
+                           log_quat(quat_mul((pw, -px, -py, -pz), truth.q_OB.tolist())),
                            truth.b_a - nominal.b_a, truth.b_g - nominal.b_g])
 
 
@@ -306,5 +308,13 @@ def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_ei
 
 def nees(err15: np.ndarray, P: np.ndarray) -> float:
     """Normalised estimation error squared ``e^T P^-1 e`` (chi-square with ``len(e)`` dof if consistent)."""
-    err15 = np.asarray(err15, dtype=float)
-    return float(err15 @ cho_solve(cho_factor(P), err15))
+    e = np.asarray(err15, dtype=float)
+    P = np.asarray(P, dtype=float)
+    if P.shape != (e.size, e.size) or not (np.isfinite(P).all() and np.isfinite(e).all()):
+        raise ValueError(f"nees needs a finite error ({e.shape}) and a finite square P to match ({P.shape})")
+    # the LAPACK calls of scipy's cho_factor and cho_solve without their wrappers: the same bits
+    c, info = _dpotrf(P, lower=False, overwrite_a=False, clean=False)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"nees: P is not positive definite (LAPACK potrf info {info})")
+    x, info = _dpotrs(c, e, lower=False, overwrite_b=False)
+    return float(e @ x)
