@@ -772,3 +772,33 @@ def test_acquired_fix_with_a_runaway_assembly_sensitivity_is_not_fused():
     sens[2, 4] = 0.05
     rep = g.update_pose(replace(fix, sens=sens), guard=False)
     assert rep.accepted and g.P[2, 2] < P0[2, 2]
+
+
+def test_nees_against_closed_forms_and_refusals():
+    """``nees`` (LAPACK potrf/potrs directly): a diagonal P gives sum(e_i^2 / P_ii); a full P equals
+    ``e^T inv(P) e`` by a second method (numpy's inverse); non-finite or indefinite input is refused."""
+    rng = np.random.default_rng(12)
+    e = rng.normal(size=15)
+    d = rng.uniform(1e-8, 1.0, 15)
+    assert ek.nees(e, np.diag(d)) == pytest.approx(float(np.sum(e * e / d)), rel=1e-12)
+    A = rng.normal(size=(15, 15))
+    P = A @ A.T + 0.1 * np.eye(15)
+    assert ek.nees(e, P) == pytest.approx(float(e @ np.linalg.inv(P) @ e), rel=1e-9)
+    with pytest.raises(ValueError, match="finite"):
+        ek.nees(np.r_[e[:14], np.nan], P)
+    with pytest.raises(ValueError, match="square"):
+        ek.nees(e, P[:14, :14])
+    with pytest.raises(np.linalg.LinAlgError, match="positive definite"):
+        ek.nees(e, -P)
+
+
+def test_checked_imu_floats_are_the_checked_ones():
+    """``imu_floats(imu, checked=True)`` (a sample that passed ImuSample.check) gives the same six
+    floats as the checking path; an unchecked bad sample is still refused naming the field."""
+    imu = ImuSample(t=0.01, dt=0.01, omega_IB_B=np.array([1e-3, -2e-3, 3e-4]), f_B=np.array([1e-4, 0.0, -5e-5]))
+    assert sd.imu_floats(imu.check(), True) == sd.imu_floats(imu) == (1e-3, -2e-3, 3e-4, 1e-4, 0.0, -5e-5)
+    bad = ImuSample(t=0.01, dt=0.01, omega_IB_B=np.array([np.nan, 0.0, 0.0]), f_B=np.zeros(3))
+    with pytest.raises(ValueError, match="omega_IB_B"):
+        sd.imu_floats(bad)
+    with pytest.raises(ValueError, match="omega_IB_B"):
+        bad.check()

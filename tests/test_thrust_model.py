@@ -37,3 +37,18 @@ def test_bad_commands():
         tm.command(ThrusterCommand(t=2.0, period_s=0.1, on_time_s=np.full(12, np.nan)))
     with pytest.raises(ValueError, match="mass_kg"):
         ThrustModel(v.layout.dirs_B, 0.02, -1.0, 27.0)
+
+
+def test_command_with_the_checked_propellant_is_the_command():
+    """``command(cmd, propellant_for(cmd))`` (the fusion buffer's one check) leaves the model where
+    ``command(cmd)`` does: the mass down by the impulse over Isp g0 (``propellant_used``)."""
+    v = mini_aercam()
+    lay = v.layout
+    a, b = (ThrustModel(lay.dirs_B, lay.thrust_N, v.mass_kg, lay.isp_s, propellant_kg=0.3) for _ in range(2))
+    on = np.zeros(lay.n)
+    on[2], on[7] = 0.04, 0.09
+    cmd = ThrusterCommand(t=1.0, period_s=0.1, on_time_s=on)
+    a.command(cmd)
+    b.command(cmd, b.propellant_for(cmd))
+    assert a.snapshot() == b.snapshot()
+    assert b.mass_kg == pytest.approx(v.mass_kg - propellant_used(on, lay), rel=1e-12)
