@@ -180,7 +180,8 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False, tap=
                 pending = []
 
             if (k + 1) % record_every == 0:
-                standoff = _record(rec, s, truth, nav, T_TO)
+                standoff = clearance.last_m()  # of truth.p_O, added this step
+                _record(rec, s, truth, nav, standoff)
                 if tap is not None:
                     tap.record(truth, nav, standoff)
                 if bar is not None and (k + 1) % (10 * record_every) == 0:
@@ -205,13 +206,15 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False, tap=
 class _Clearance:
     """The smallest true distance [m] from the vehicle's centre to the as-built surface over every
     position given (O components, ``T_TO`` takes them to T): exact closest points, queried
-    ``batch`` positions at a time."""
+    ``batch`` positions at a time, or when :meth:`last_m` asks for the latest (a log record's standoff:
+    a batched query gives each point's distance bit for bit as a one-point query does)."""
 
     def __init__(self, surface, T_TO: np.ndarray, batch: int):
         self.surface, self.C_TO, self.t_TO = surface, T_TO[:3, :3], T_TO[:3, 3]
         self.buf = np.empty((batch, 3))
         self.n = 0
         self.min_m = math.inf
+        self._last_m = math.nan  # distance of the last position queried [m]
 
     def add(self, p_O: np.ndarray) -> None:
         self.buf[self.n] = p_O
@@ -223,7 +226,13 @@ class _Clearance:
         if self.n:
             _, _, dist = self.surface.closest(self.buf[: self.n] @ self.C_TO.T + self.t_TO)
             self.min_m = min(self.min_m, float(dist.min()))
+            self._last_m = float(dist[-1])
             self.n = 0
+
+    def last_m(self) -> float:
+        """Distance [m] of the last position added (the positions waiting are queried now)."""
+        self._query()
+        return self._last_m
 
     def finish(self) -> float:
         self._query()
@@ -276,17 +285,15 @@ def error_fields(x: NominalState, P: np.ndarray, true_nom: NominalState) -> dict
                 sigma_b_a=d[IDX_BA], sigma_b_g=d[IDX_BG], nees=nees(e, P))
 
 
-def _record(rec: Recorder, s: Setup, truth, nav, T_TO) -> float:
-    """Log the truth, the estimate and its error at ``truth.t``; returns the standoff [m]."""
+def _record(rec: Recorder, s: Setup, truth, nav, standoff_m: float) -> None:
+    """Log the truth (``standoff_m`` [m] its distance to the as-built surface), the estimate and its
+    error at ``truth.t``."""
     t = truth.t
     x = nav.ekf.x
     P = nav.ekf.P
     b_a, b_g = s.imu.b_a, s.imu.b_g
     true_nom = NominalState(t, truth.p_O, truth.v_O, truth.q_OB, b_a, b_g)
-    p_T = T_TO[:3, :3] @ truth.p_O + T_TO[:3, 3]
-    _, _, dist = s.asbuilt.closest(p_T[None])
     rec.add("truth", t, p_O=truth.p_O, v_O=truth.v_O, q_OB=truth.q_OB, omega_IB_B=truth.omega_IB_B, b_a=b_a,
-            b_g=b_g, mass_kg=truth.mass_kg, standoff_m=float(dist[0]), speed_mps=float(np.linalg.norm(truth.v_O)))
+            b_g=b_g, mass_kg=truth.mass_kg, standoff_m=standoff_m, speed_mps=float(np.linalg.norm(truth.v_O)))
     rec.add("nav", t, p_O=x.p_O, v_O=x.v_O, q_OB=x.q_OB, b_a=x.b_a, b_g=x.b_g, P_diag=np.diag(P), status=nav.status())
     rec.add("err", t, **error_fields(x, P, true_nom))
-    return float(dist[0])
