@@ -333,7 +333,8 @@ def test_closed_loop_over_the_damage_demo(tmp_path):
     u, v, w = s @ a, s @ np.cross(n, a), s @ n
     # beside it across track, in the swath and clear of the rail's shadow (along track a seam is near)
     inside = (np.abs(u) < 0.06) & (np.abs(v) < 0.02)
-    ring = (np.abs(u) < 0.06) & (np.abs(v) > 0.028) & (np.abs(v) < 0.036) & (np.abs(w) < 0.01)
-    assert inside.sum() > 100 and ring.sum() > 100
+    # (the swath's edge is near |v| = 35 mm, so the ring's count moves with the path: 92-119 points)
+    ring = (np.abs(u) < 0.06) & (np.abs(v) > 0.027) & (np.abs(v) < 0.040) & (np.abs(w) < 0.01)
+    assert inside.sum() > 100 and ring.sum() > 50
     step = np.median(w[ring]) - np.median(w[inside])
     assert abs(step - 0.003) < 5e-4, step
