@@ -51,6 +51,19 @@ def _threads(n: int) -> int:
     return 1 if n < _SMALL_BATCH else _max_threads
 
 
+def _rays(origins_T, dirs_T) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Checked ray origins and directions (float64) and the directions' lengths [m]: one-line errors for a
+    bad array, a shape mismatch or a zero direction."""
+    o = check_points("origins_T", origins_T)
+    d = check_points("dirs_T", dirs_T)
+    if o.shape != d.shape:
+        raise ValueError(f"origins_T {o.shape} and dirs_T {d.shape} differ in shape")
+    n = np.sqrt(np.einsum("ij,ij->i", d, d))
+    if (n <= 0.0).any():
+        raise ValueError(f"dirs_T has a zero direction (row {int(np.argmin(n))})")
+    return o, d, n
+
+
 class ShapeModel:
     """Triangle mesh in frame T [m] with ray casting and closest-point queries.
 
@@ -122,14 +135,7 @@ class ShapeModel:
         ``normals_T`` ``(N, 3)`` unit face normals of the hit triangles (as wound, so outward for
         a consistently wound closed shell; NaN for a miss) and ``tri_id`` ``(N,)`` (-1 for a miss).
         """
-        o = check_points("origins_T", origins_T)
-        d = check_points("dirs_T", dirs_T)
-        if o.shape != d.shape:
-            raise ValueError(f"origins_T {o.shape} and dirs_T {d.shape} differ in shape")
-        n = np.sqrt(np.einsum("ij,ij->i", d, d))
-        if (n <= 0.0).any():
-            raise ValueError(f"dirs_T has a zero direction (row {int(np.argmin(n))})")
-        ans = self._cast(o, d, n)
+        ans = self._cast(*_rays(origins_T, dirs_T))
         t = ans["t_hit"].numpy().astype(float)
         ids = ans["primitive_ids"].numpy()
         miss = ids == _MISS_ID
@@ -144,14 +150,7 @@ class ShapeModel:
     def first_hits(self, origins_T, dirs_T) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The rays of :meth:`cast_rays` that hit, without the misses' rows: ``(rows (M,), t_hit (M,) [m],
         normals_T (M, 3))``, rows ascending; the same values as :meth:`cast_rays` gives for those rows."""
-        o = check_points("origins_T", origins_T)
-        d = check_points("dirs_T", dirs_T)
-        if o.shape != d.shape:
-            raise ValueError(f"origins_T {o.shape} and dirs_T {d.shape} differ in shape")
-        n = np.sqrt(np.einsum("ij,ij->i", d, d))
-        if (n <= 0.0).any():
-            raise ValueError(f"dirs_T has a zero direction (row {int(np.argmin(n))})")
-        ans = self._cast(o, d, n)
+        ans = self._cast(*_rays(origins_T, dirs_T))
         ids = ans["primitive_ids"].numpy()
         rows = np.flatnonzero(ids != _MISS_ID)
         t = ans["t_hit"].numpy().take(rows).astype(float)
