@@ -105,16 +105,16 @@ def _instrumented_run(seconds: float) -> dict:
     s.modulator.modulate = tm.wrap("control", s.modulator.modulate)
     rec = Recorder()
     rec.add = tm.wrap("recorder", rec.add)
-    saved = loop._profiles, loop._record, loop._record_fix
+    saved = loop._profiles, loop._record, loop.record_fix
     loop._profiles = tm.wrap("laser simulation", loop._profiles)
     loop._record = tm.wrap("recorder", loop._record)
-    loop._record_fix = tm.wrap("recorder", loop._record_fix)
+    loop.record_fix = tm.wrap("recorder", loop.record_fix)
     try:
         c0 = _cpu()
         out = loop.closed_loop(s, seconds, recorder=rec)
         total = _cpu() - c0
     finally:
-        loop._profiles, loop._record, loop._record_fix = saved
+        loop._profiles, loop._record, loop.record_fix = saved
     parts = dict(tm.t)
     parts["loop and the rest"] = total - sum(parts.values())
     return {"total": total, "build": build_s, "parts": parts, "rays": counts["rays"], "points": counts["points"],

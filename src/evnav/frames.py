@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-_EPS_ANGLE = 1e-8
+EPS_ANGLE = 1e-8
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -100,7 +100,7 @@ def exp_quat(phi: np.ndarray) -> np.ndarray:
     """Quaternion of the rotation vector ``phi`` [rad] (Solà 2017, eq. 101)."""
     phi = np.asarray(phi, dtype=float)
     a = np.linalg.norm(phi)
-    if a < _EPS_ANGLE:
+    if a < EPS_ANGLE:
         q = np.array([1.0, 0.5 * phi[0], 0.5 * phi[1], 0.5 * phi[2]])
         return q / np.linalg.norm(q)
     s = np.sin(0.5 * a) / a
@@ -112,7 +112,7 @@ def log_quat(q: np.ndarray) -> np.ndarray:
     q = quat_normalize(q)
     v = q[1:]
     sv = np.linalg.norm(v)
-    if sv < _EPS_ANGLE:
+    if sv < EPS_ANGLE:
         return 2.0 * v / q[0]
     return 2.0 * np.arctan2(sv, q[0]) * v / sv
 
@@ -122,7 +122,7 @@ def exp_so3(phi: np.ndarray) -> np.ndarray:
     phi = np.asarray(phi, dtype=float)
     a = np.linalg.norm(phi)
     K = skew(phi)
-    if a < _EPS_ANGLE:
+    if a < EPS_ANGLE:
         return np.eye(3) + K + 0.5 * K @ K
     return np.eye(3) + (np.sin(a) / a) * K + ((1.0 - np.cos(a)) / (a * a)) * K @ K
 

@@ -147,7 +147,7 @@ def replay(path, scenario: str | None = None, overrides: dict | None = None, out
            write: bool = True, plots: bool = True, report: bool = True) -> ReplayResult:
     """Replay the recording at ``path``; write config, time series, plots and summary to ``out_dir``,
     and (``report``, where the recording holds truth) ``report.html`` as ``evnav simulate`` does."""
-    from evnav.sim.loop import _record_fix, error_fields
+    from evnav.sim.loop import error_fields, record_fix
 
     path = Path(path)
     rec = Recording(path)
@@ -202,7 +202,7 @@ def replay(path, scenario: str | None = None, overrides: dict | None = None, out
 
     def fix(report, t) -> None:
         if report is not None:
-            _record_fix(log, report, None, t)
+            record_fix(log, report, None, t)
 
     def start(st0: NavState | None) -> None:
         nonlocal nav

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-_EPS_ANGLE = 1e-8  # as evnav.frames
+EPS_ANGLE = 1e-8  # as evnav.frames
 
 
 def _mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -41,12 +41,12 @@ def interpolate_poses(t, t0, p0, q0, t1, p1, q1) -> tuple[np.ndarray, np.ndarray
     r *= np.where(r[:, :1] >= 0.0, 1.0, -1.0)
     v = r[:, 1:]
     sv = np.linalg.norm(v, axis=1)
-    small = sv < _EPS_ANGLE
+    small = sv < EPS_ANGLE
     with np.errstate(invalid="ignore", divide="ignore"):
         dq = np.where(small[:, None], 2.0 * v / r[:, :1], (2.0 * np.arctan2(sv, r[:, 0]) / sv)[:, None] * v)
     phi = s[:, None] * dq
     a = np.linalg.norm(phi, axis=1)
-    tiny = a < _EPS_ANGLE
+    tiny = a < EPS_ANGLE
     with np.errstate(invalid="ignore", divide="ignore"):
         e = np.where(tiny[:, None], np.column_stack([np.ones_like(a), 0.5 * phi]),
                      np.column_stack([np.cos(0.5 * a), (np.sin(0.5 * a) / a)[:, None] * phi]))

@@ -177,7 +177,7 @@ def half_increment(ax: float, ay: float, az: float) -> tuple[float, float, float
     return math.cos(0.25 * ang), s * ax, s * ay, s * az
 
 
-def _qmul(aw, ax, ay, az, bw, bx, by, bz):
+def qmul_floats(aw, ax, ay, az, bw, bx, by, bz):
     """Hamilton product of two quaternions given as floats (Solà 2017, eq. 12)."""
     return (aw * bw - ax * bx - ay * by - az * bz,
             aw * bx + ax * bw + ay * bz - az * by,
@@ -201,8 +201,8 @@ def attitude_step(q, n, dt, dthx, dthy, dthz):
     # exp(dtheta) = exp(dtheta/2)^2 = (hw^2 - |h|^2, 2 hw h)
     ew, ex, ey, ez = hw * hw - hx * hx - hy * hy - hz * hz, 2 * hw * hx, 2 * hw * hy, 2 * hw * hz
     qw, qx, qy, qz = q
-    qm = _orbit_left(c2, s2, *_qmul(qw, qx, qy, qz, hw, hx, hy, hz))
-    ww, wx, wy, wz = _orbit_left(c1, s1, *_qmul(qw, qx, qy, qz, ew, ex, ey, ez))
+    qm = _orbit_left(c2, s2, *qmul_floats(qw, qx, qy, qz, hw, hx, hy, hz))
+    ww, wx, wy, wz = _orbit_left(c1, s1, *qmul_floats(qw, qx, qy, qz, ew, ex, ey, ez))
     k = 1.0 / math.sqrt(ww * ww + wx * wx + wy * wy + wz * wz)
     if ww < 0.0:
         k = -k

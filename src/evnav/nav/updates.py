@@ -16,7 +16,7 @@ from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.linalg.lapack import dpotrs as _dpotrs
 from scipy.stats import chi2
 
-from evnav.frames import _EPS_ANGLE, log_quat, quat_conj, quat_mul
+from evnav.frames import EPS_ANGLE, log_quat, quat_conj, quat_mul
 from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR, PoseFix
 from evnav.nav import strapdown as sd
 
@@ -43,7 +43,7 @@ def inject(nominal: sd.NominalState, dx: np.ndarray) -> sd.NominalState:
     quaternion on floats (:func:`frames.exp_quat`'s formula)."""
     tx, ty, tz = dx[IDX_TH].tolist()
     a = math.sqrt(tx * tx + ty * ty + tz * tz)
-    if a < _EPS_ANGLE:
+    if a < EPS_ANGLE:
         ew, ex, ey, ez = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
         m = math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
         ew, ex, ey, ez = ew / m, ex / m, ey / m, ez / m
@@ -51,7 +51,7 @@ def inject(nominal: sd.NominalState, dx: np.ndarray) -> sd.NominalState:
         sa = math.sin(0.5 * a) / a
         ew, ex, ey, ez = math.cos(0.5 * a), sa * tx, sa * ty, sa * tz
     qw, qx, qy, qz = nominal.q_OB.tolist()
-    q = sd._qmul(qw, qx, qy, qz, ew, ex, ey, ez)
+    q = sd.qmul_floats(qw, qx, qy, qz, ew, ex, ey, ez)
     m = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     if q[0] < 0.0:
         m = -m

@@ -150,7 +150,7 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False, tap=
                 tap.imu(imu)
             report = nav.on_imu(imu)  # a fix whose matching finished during this sample
             if report is not None:
-                _record_fix(rec, report, tap, truth.t)
+                record_fix(rec, report, tap, truth.t)
 
             # ---- laser profiles taken inside this step (simulated together at the end of the period)
             while k_laser * laser_dt <= truth.t + 1e-12:
@@ -176,7 +176,7 @@ def closed_loop(setup: Setup, duration_s: float, *, progress: bool = False, tap=
                     if inspector is not None:
                         inspector.on_profile(prof)
                     if report is not None:
-                        _record_fix(rec, report, tap, truth.t)
+                        record_fix(rec, report, tap, truth.t)
                 pending = []
 
             if (k + 1) % record_every == 0:
@@ -264,7 +264,9 @@ def _profiles(s: Setup, pending) -> list:
                              [t for t, _ in pending])
 
 
-def _record_fix(rec: Recorder, report, tap, t: float) -> None:
+def record_fix(rec: Recorder, report, tap, t: float) -> None:
+    """Log one fix report at ``t`` [s] (and hand it to the recording ``tap``, if any): the closed loop's
+    and the replay's fix rows are written by this one function."""
     if tap is not None:
         tap.fix(report, t)
     ex = report.extra
