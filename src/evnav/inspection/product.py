@@ -204,18 +204,19 @@ def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.nda
     point's strip) each strip is tested against its own reference (its own pose error: the step between
     strips, which the registration leaves at 0.2-0.3 mm, never enters a plane or a bin) and the strips'
     detections are merged where their footprints overlap (:func:`evnav.inspection.detect.merge`)."""
-    if labels is None:  # one reference over all the points
-        cs = cell_map(grid, pts, idx, sure, p.min_density_per_mm2)
-        return detect(grid, pts, idx, sure, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
+    def detect_over(m: np.ndarray) -> tuple[list[Detection], dict]:  # the points m against their own reference
+        cs = cell_map(grid, pts, idx, m, p.min_density_per_mm2)
+        return detect(grid, pts, idx, m, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
                       bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=smooth)
+
+    if labels is None:  # one reference over all the points
+        return detect_over(sure)
     groups = [sure & (labels == k) for k in np.unique(labels)]
     found, info = [], {"damaged_mask": np.zeros(grid.n, bool), "residual_m": np.full(pts.n, np.nan),
                        "s_ref_pt_m": np.full(pts.n, np.nan)}
     s_ref, s_pt, w = [], [], []
     for m in groups:
-        cs = cell_map(grid, pts, idx, m, p.min_density_per_mm2)
-        f, inf = detect(grid, pts, idx, m, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
-                        bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=smooth)
+        f, inf = detect_over(m)
         found.append(f)
         info["damaged_mask"] |= inf["damaged_mask"]
         t = np.isfinite(inf["residual_m"])
