@@ -50,6 +50,17 @@ class Codec:
 
     def __init__(self, msgdef: str):
         self.fields = parse_fields(msgdef)
+        self.names = [name for name, _ in self.fields]
+        # the decoding plan, field by field: (name, kind, struct, size, count: None for a sequence)
+        self._plan = []
+        for name, typ in self.fields:
+            m = _ARRAY.match(typ)
+            if typ in _SCALAR:
+                self._plan.append((name, "scalar", struct.Struct(_SCALAR[typ][0]), _SCALAR[typ][1], 0))
+            elif typ == "string":
+                self._plan.append((name, "string", None, 4, 0))
+            else:
+                self._plan.append((name, "array", None, 8, int(m.group(1)) if m.group(1) else None))
         self._fixed = None
         if all(t in _SCALAR or (_ARRAY.match(t) and _ARRAY.match(t).group(1)) for _, t in self.fields):
             fmt, off, self._sizes = "<", 0, []
@@ -61,6 +72,10 @@ class Codec:
                 off += p + size * max(n, 1)
                 self._sizes.append(n)
             self._fixed = struct.Struct(fmt)
+            self._slices, i = [], 0  # (first value, count: 0 for a scalar) of each field in the flat tuple
+            for n in self._sizes:
+                self._slices.append((i, n))
+                i += max(n, 1)
 
     def encode(self, values: dict) -> bytes:
         if self._fixed is not None:
@@ -95,50 +110,49 @@ class Codec:
         return HEADER + bytes(buf)
 
     def decode(self, data: bytes) -> dict:
-        """Field values: floats, ints, bools, strings, and float64 arrays (read-only views of ``data``)."""
+        """Field values by name: floats, ints, bools, strings, and float64 arrays (read-only views of
+        ``data`` for sequences)."""
+        vals = self.values(data)
+        if self._fixed is not None:
+            vals = [np.array(v) if n else v for v, n in zip(vals, self._sizes)]
+        return dict(zip(self.names, vals))
+
+    def values(self, data: bytes) -> list:
+        """Field values in definition order; a fixed-size array is a tuple of floats (the caller
+        makes it an array), a sequence a read-only ``numpy`` view of ``data``."""
         if data[:2] != HEADER[:2]:
             raise CdrError(f"cdr: encapsulation {bytes(data[:4]).hex()} is not little-endian CDR")
-        body = memoryview(data)[4:]
         try:
             if self._fixed is not None:
-                vals = self._fixed.unpack_from(body)
-                out, i = {}, 0
-                for (name, _), n in zip(self.fields, self._sizes):
-                    if n:
-                        out[name] = np.array(vals[i:i + n])
-                        i += n
-                    else:
-                        out[name] = vals[i]
-                        i += 1
-                return out
-            out, off = {}, 0
-            for name, typ in self.fields:
-                if typ in _SCALAR:
-                    fmt, size = _SCALAR[typ]
-                    off += _pad(off, size)
-                    (out[name],) = struct.unpack_from(fmt, body, off)
+                flat = self._fixed.unpack_from(data, 4)
+                return [flat[i] if n == 0 else flat[i:i + n] for i, n in self._slices]
+            body = memoryview(data)[4:]
+            out, off = [], 0
+            for name, kind, st, size, count in self._plan:
+                if kind == "scalar":
+                    off += (-off) % size
+                    out.append(st.unpack_from(body, off)[0])
                     off += size
-                elif typ == "string":
-                    off += _pad(off, 4)
+                elif kind == "string":
+                    off += (-off) % 4
                     (n,) = _U32.unpack_from(body, off)
                     raw = bytes(body[off + 4:off + 4 + n])
                     if len(raw) != n:
                         raise CdrError(f"cdr: field {name!r}: string runs past the end")
-                    out[name] = raw.rstrip(b"\x00").decode("utf-8")
+                    out.append(raw.rstrip(b"\x00").decode("utf-8"))
                     off += 4 + n
                 else:
-                    n = _ARRAY.match(typ).group(1)
-                    if n:
-                        count = int(n)
-                    else:
-                        off += _pad(off, 4)
-                        (count,) = _U32.unpack_from(body, off)
+                    if count is None:
+                        off += (-off) % 4
+                        (n,) = _U32.unpack_from(body, off)
                         off += 4
-                    off += _pad(off, 8)
-                    if off + 8 * count > len(body):
-                        raise CdrError(f"cdr: field {name!r}: {count} values run past the end")
-                    out[name] = np.frombuffer(body, "<f8", count, off)
-                    off += 8 * count
+                    else:
+                        n = count
+                    off += (-off) % 8
+                    if off + 8 * n > len(body):
+                        raise CdrError(f"cdr: field {name!r}: {n} values run past the end")
+                    out.append(np.frombuffer(body, "<f8", n, off))
+                    off += 8 * n
             return out
         except struct.error as e:
             raise CdrError(f"cdr: message too short ({e})") from None

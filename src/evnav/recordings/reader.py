@@ -12,13 +12,16 @@ import json
 import struct
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass
+from io import BytesIO
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
 from evnav.recordings import schema, topics
 from evnav.recordings.ros2 import CLOUD_TYPE, IMU_TYPE, Ros2Converter, Ros2Sensors
@@ -31,14 +34,23 @@ class RecordingError(ValueError):
     """A file that is not a readable recording (one line naming the file)."""
 
 
-@dataclass(frozen=True)
-class Event:
+class Event(NamedTuple):
     """One message: ``kind`` (imu, laser, command, nav_state, fix, mount, truth), its log time [ns]
     on the recording's clock, and the message."""
 
     kind: str
     log_ns: int
     msg: object
+
+
+class _ChunkData(NamedTuple):
+    """A chunk's records, decompressed and CRC-checked by ``mcap`` (parsed in :meth:`Recording.events`)."""
+
+    buf: bytes
+
+
+_RECORD = struct.Struct("<BQ")  # opcode, record length (MCAP spec, "Records")
+_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time (MCAP spec, "Message")
 
 
 class Recording:
@@ -84,9 +96,16 @@ class Recording:
     def _iter_records(self):
         f = open(self.path, "rb")
         try:
-            reader = StreamReader(f, validate_crcs=True, record_size_limit=1 << 30)
+            # chunks whole (the library reads, decompresses and checks them); their records are parsed in
+            # events(): the library's record-by-record reader costs ~20 us a message, most of a replay's decoding
+            reader = _StreamReader(f, validate_crcs=True, emit_chunks=True, record_size_limit=1 << 30)
             try:
-                yield from reader.records
+                for rec in reader.records:
+                    if isinstance(rec, Chunk):
+                        stream, n = get_chunk_data_stream(rec, validate_crc=True)
+                        yield _ChunkData(stream.read(n))
+                    else:
+                        yield rec
             except (McapError, struct.error, ValueError, EOFError, MemoryError) as e:
                 if f.tell() <= 8 or "magic" in str(e).lower():
                     raise RecordingError(f"recording {self.path}: not an MCAP file ({e})") from None
@@ -108,25 +127,51 @@ class Recording:
         first = [self._peeked] if self._peeked is not None else []
         self._peeked = None
         footer = False
-        for rec in _chain(first, self._records):
+        counts, unknown, foxglove = self.counts, self.unknown, topics.FOXGLOVE
+
+        def record(rec):
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
                 chans[rec.id] = (rec.topic, self._how(rec, schemas.get(rec.schema_id), ros_dec))
-            elif isinstance(rec, Message):
+
+        for rec in _chain(first, self._records):
+            if isinstance(rec, _ChunkData):
+                buf, off, end = rec.buf, 0, len(rec.buf)
+                while off < end:
+                    op, length = _RECORD.unpack_from(buf, off)
+                    off += 9
+                    if op == Opcode.MESSAGE:
+                        ch, _, log_ns, _ = _MESSAGE.unpack_from(buf, off)
+                        topic, how = chans.get(ch, ("?", None))
+                        counts[topic] += 1
+                        if how is None:
+                            if topic not in foxglove:
+                                unknown[topic] += 1
+                        else:
+                            ev = self._event(how, ch, log_ns, buf[off + 22:off + length], ros_dec)
+                            if ev is not None:
+                                yield ev
+                    elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
+                        body = ReadDataStream(BytesIO(buf[off:off + length]))
+                        record(Schema.read(body) if op == Opcode.SCHEMA else Channel.read(body))
+                    off += length
+            elif isinstance(rec, Message):  # a message outside a chunk (an unchunked file)
                 topic, how = chans.get(rec.channel_id, ("?", None))
-                self.counts[topic] += 1
+                counts[topic] += 1
                 if how is None:
-                    if topic not in topics.FOXGLOVE:
-                        self.unknown[topic] += 1
+                    if topic not in foxglove:
+                        unknown[topic] += 1
                     continue
-                ev = self._event(how, rec, ros_dec)
+                ev = self._event(how, rec.channel_id, rec.log_time, rec.data, ros_dec)
                 if ev is not None:
                     yield ev
             elif isinstance(rec, Metadata):
                 self.metadata[rec.name] = dict(rec.metadata)
             elif isinstance(rec, Footer):
                 footer = True
+            else:
+                record(rec)
         if not footer and self.truncated is None:
             self.truncated = "no footer (the recording was not closed)"
 
@@ -144,18 +189,31 @@ class Recording:
                 return how
         return None
 
-    def _event(self, how: str, rec: Message, ros_dec: dict) -> Event | None:
-        if how in KINDS:
-            return Event(KINDS[how], rec.log_time, schema.decode(how, rec.data))
-        msg = ros_dec[rec.channel_id](rec.data)
+    def _event(self, how: str, channel_id: int, log_ns: int, data: bytes, ros_dec: dict) -> Event | None:
+        kind = KINDS.get(how)
+        if kind is not None:
+            return Event(kind, log_ns, schema.decode(how, data))
+        msg = ros_dec[channel_id](data)
         conv = self.converter
         if how == "ros_imu":
             out = conv.imu(msg)
-            return None if out is None else Event("imu", rec.log_time - conv.t0_ns, out)
+            return None if out is None else Event("imu", log_ns - conv.t0_ns, out)
         if conv.t0_ns is None:  # a profile before the first IMU sample: no clock yet
             self.early_profiles += 1
             return None
-        return Event("laser", rec.log_time - conv.t0_ns, conv.laser(msg))
+        return Event("laser", log_ns - conv.t0_ns, conv.laser(msg))
+
+
+class _StreamReader(StreamReader):
+    """``mcap``'s streaming reader with the message indexes skipped unread (their bytes still enter the
+    data section's CRC): a replay reads every message in file order, and parsing the indexes (one entry a
+    message) cost as much as the messages' records."""
+
+    def _read_record(self, opcode: int, length: int):
+        if opcode == Opcode.MESSAGE_INDEX:
+            self._stream.read(length)
+            return None
+        return super()._read_record(opcode, length)
 
 
 def _chain(first, rest):

@@ -163,26 +163,26 @@ def encode(msg) -> bytes:
 
 def decode(name: str, data: bytes):
     """The message of schema ``name`` (short name, e.g. ``ImuSample``) from its CDR bytes."""
-    v = CODECS[name].decode(data)
+    if name not in CODECS:
+        raise KeyError(f"no evnav schema {name!r}")
+    v = CODECS[name].values(data)  # in MSGDEFS's field order
     if name == "ImuSample":
-        return ImuSample(t=v["t"], dt=v["dt"], omega_IB_B=v["omega_ib_b"], f_B=v["f_b"])
+        return ImuSample(*v)
     if name == "LaserProfile":
-        return LaserProfile(t=v["t"], pts_S=v["pts_s"], quality=v["quality"], pixel_v=v["pixel_v"])
+        return LaserProfile(*v)
     if name == "ThrusterCommand":
-        return ThrusterCommand(t=v["t"], period_s=v["period_s"], on_time_s=v["on_time_s"])
+        return ThrusterCommand(*v)
     if name == "NavState":
-        n = v["n_err"]
-        return NavState(t=v["t"], p_O=v["p_o"], v_O=v["v_o"], q_OB=v["q_ob"], b_a=v["b_a"], b_g=v["b_g"],
-                        omega_OB_B=v["omega_ob_b"], P=np.reshape(v["covariance"], (n, n)), status=v["status"])
+        t, p, vel, q, ba, bg, w, n, cov, status = v
+        return NavState(t=t, p_O=p, v_O=vel, q_OB=q, b_a=ba, b_g=bg, omega_OB_B=w, P=np.reshape(cov, (n, n)),
+                        status=status)
     if name == "FixReport":
-        return FixReport(t=v["t"], accepted=v["accepted"], reason=v["reason"], nis=v["nis"], dof=v["dof"],
-                         n_points=v["n_points"], observed=v["observed"], extra=_untagged(json.loads(v["extra_json"])))
+        *head, extra = v
+        return FixReport(*head, extra=_untagged(json.loads(extra)))
     if name == "Mount":
-        return Mount(sensor=v["sensor"], frame_id=v["frame_id"], T_B_sensor=np.reshape(v["t_b_sensor"], (4, 4)).copy())
-    if name == "Truth":
-        back = {r: k for k, r in _NAMES["Truth"].items()}
-        return Truth(**{back.get(k, k): (np.array(x) if isinstance(x, np.ndarray) else x) for k, x in v.items()})
-    raise KeyError(f"no evnav schema {name!r}")
+        return Mount(sensor=v[0], frame_id=v[1], T_B_sensor=np.reshape(v[2], (4, 4)))
+    t, p, vel, q, w, ba, bg, *scalars = v
+    return Truth(t, *(np.array(x) for x in (p, vel, q, w, ba, bg)), *scalars)
 
 
 def _tagged(x):
