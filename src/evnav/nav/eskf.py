@@ -161,6 +161,7 @@ class ErrorStateEKF:
         self._thrust_pred = prediction == "thrust"
         self._F_idle = (None, None)  # (read-only f_thr_B of no firing, its (f_cmd_B, f_sq)) last seen
         self._history: FilterHistory | None = None  # the smoother's record (record_history)
+        self._state_read = None  # (x, _P, _last_omega_m, NavState) of the last nav_state read
         self._reset_accel_block()
 
     @property
@@ -372,7 +373,7 @@ class ErrorStateEKF:
                     self._b = Fb @ self._b
             if self._s.size:  # sec. 11: dv' = C_OB F_thr ds, held over the block like the other forces
                 Phi_x[0:6, self._S] = Gam @ (Cm @ (self._sum_thr * k))
-                self._sum_thr = np.zeros_like(self._sum_thr)
+                self._sum_thr.fill(0.0)  # owned by the filter: snapshots and restores copy it
             Phi = Phi_x
             self._P = predict_cov(self._P, Phi_x, Q_x)
         else:
@@ -482,8 +483,16 @@ class ErrorStateEKF:
         """The estimate at ``x.t``; ``omega_OB_B = omega_m - b_g - C_BO omega_IO_O`` of the last sample."""
         if status not in ("tracking", "degraded", "lost"):
             raise ValueError(f"navigator status {status!r} is not one of tracking, degraded, lost")
-        x = self.x
+        self._flush()
+        x, P, w = self.x, self._P, self._last_omega_m
+        c = self._state_read
+        # the same estimate read again (the loop reads it for the record and for the next command):
+        # the same object; x, P and the last sample are replaced on every change, never written in place
+        if c is not None and c[0] is x and c[1] is P and c[2] is w and c[3].status == status:
+            return c[3]
         C_OB = frames.quat_to_dcm(x.q_OB)
-        omega = self._last_omega_m - x.b_g - C_OB.T @ self._omega_IO_O
-        return NavState(t=x.t, p_O=x.p_O, v_O=x.v_O, q_OB=x.q_OB, b_a=x.b_a, b_g=x.b_g,
-                        omega_OB_B=omega, P=self.P, status=status)
+        omega = w - x.b_g - C_OB.T @ self._omega_IO_O
+        s = NavState(t=x.t, p_O=x.p_O, v_O=x.v_O, q_OB=x.q_OB, b_a=x.b_a, b_g=x.b_g,
+                     omega_OB_B=omega, P=P[:N_ERR, :N_ERR], status=status)
+        self._state_read = (x, P, w, s)
+        return s

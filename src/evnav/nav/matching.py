@@ -11,6 +11,7 @@ information matrix refers to ``[dp_T (m), dtheta_B (rad)]``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -231,11 +232,11 @@ def _solve(pts, w_prior, o_B, T0, n_pts, max_iter, huber_m, reject_m, sigma_m, m
         damp = 0.5 * damp if float(dy @ dy_prev) < 0.0 else min(1.0, 2.0 * damp)  # cycles of switching
         dy_prev = dy  # correspondences turn the step back and forth: halve it while they do
         dy = damp * dy
-        size = float(np.linalg.norm(dy))
+        size = math.sqrt(dy.dot(dy))  # np.linalg.norm of a vector, without its wrapper
         if size > reject_m:
             dy *= reject_m / size
             size = reject_m
-        step_sd = float(np.sqrt(max(dy @ H @ dy, 0.0))) / sigma_m  # the step in standard deviations
+        step_sd = math.sqrt(max(float(dy @ H @ dy), 0.0)) / sigma_m  # the step in standard deviations
         p = p + dy[:3]
         C = C @ frames.exp_so3(dy[3:] / L)
         if size >= shrink_below_m:

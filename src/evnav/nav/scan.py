@@ -18,14 +18,15 @@ import numpy as np
 
 from evnav import frames
 from evnav.messages import LaserProfile
+from evnav.nav.strapdown import qmul_floats
 
 
 def _pose(p, q, what: str) -> tuple[np.ndarray, np.ndarray]:
     p = np.asarray(p, dtype=float)
-    if p.shape != (3,) or not np.isfinite(p).all():
+    if p.shape != (3,) or not all(map(math.isfinite, p.tolist())):
         raise ValueError(f"{what}: position must be a finite 3-vector, got {p!r}")
     q = np.asarray(q, dtype=float)
-    if q.shape != (4,) or not np.isfinite(q).all() or abs(math.sqrt(float(q @ q)) - 1.0) > 1e-6:
+    if q.shape != (4,) or not all(map(math.isfinite, q.tolist())) or abs(math.sqrt(float(q @ q)) - 1.0) > 1e-6:
         raise ValueError(f"{what}: q_OB must be a finite unit quaternion, got {q!r}")
     return p, q
 
@@ -107,10 +108,11 @@ def interpolate_pose(t: float, a: tuple, b: tuple) -> tuple[np.ndarray, np.ndarr
     """Pose ``(p_O, q_OB)`` at ``t`` [s] between ``a = (t0, p0, q0)`` and ``b = (t1, p1, q1)``.
 
     Position linear, attitude slerp ``q = q0 ⊗ exp(s log(q0* ⊗ q1))`` on the shorter arc,
-    ``s = (t − t0)/(t1 − t0)``. Raises ``ValueError`` when ``t`` lies outside ``[t0, t1]`` (1 µs slack)."""
+    ``s = (t − t0)/(t1 − t0)``. Raises ``ValueError`` when ``t`` lies outside ``[t0, t1]`` (1 µs slack).
+    The attitude is :func:`slerp_floats`, ``frames.quat_mul``/``log_quat``/``exp_quat`` on floats."""
     t0, p0, q0 = a
     t1, p1, q1 = b
-    if not (np.isfinite(t) and np.isfinite(t0) and np.isfinite(t1)) or t1 < t0:
+    if not (math.isfinite(t) and math.isfinite(t0) and math.isfinite(t1)) or t1 < t0:
         raise ValueError(f"interpolate_pose: need finite t0 <= t1, got t0={t0!r}, t1={t1!r}, t={t!r}")
     if t < t0 - 1e-6 or t > t1 + 1e-6:
         raise ValueError(f"interpolate_pose: t={t!r} s outside [{t0!r}, {t1!r}] s")
@@ -119,5 +121,34 @@ def interpolate_pose(t: float, a: tuple, b: tuple) -> tuple[np.ndarray, np.ndarr
         return p0.copy(), q0.copy()
     s = min(max((t - t0) / (t1 - t0), 0.0), 1.0)
     p = p0 + s * (np.asarray(p1, float) - p0)
-    dq = frames.log_quat(frames.quat_mul(frames.quat_conj(q0), np.asarray(q1, float)))
-    return p, frames.quat_mul(q0, frames.exp_quat(s * dq))
+    return p, np.array(slerp_floats(*q0.tolist(), *np.asarray(q1, float).tolist(), s))
+
+
+def slerp_floats(aw, ax, ay, az, bw, bx, by, bz, s):
+    """``q0 ⊗ exp_quat(s log_quat(q0* ⊗ q1))`` for ``q0 = (aw, ax, ay, az)``, ``q1 = (bw, bx, by, bz)``
+    and ``s`` [-] on floats: the operations of ``frames.quat_mul``, ``quat_normalize``, ``log_quat``
+    and ``exp_quat`` in their order (Solà 2017, eq. 12, 101, 105; a norm is the square root of the
+    squares summed left to right, as numpy's ``dot``). ``ValueError`` as ``quat_normalize``."""
+    rw, rx, ry, rz = qmul_floats(aw, -ax, -ay, -az, bw, bx, by, bz)  # q0* ⊗ q1
+    n = math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
+    if not math.isfinite(n) or n < 1e-12:
+        raise ValueError(f"quaternion {np.array([rw, rx, ry, rz])!r} has no direction (norm {n})")
+    rw, rx, ry, rz = rw / n, rx / n, ry / n, rz / n
+    if not rw >= 0.0:
+        rw, rx, ry, rz = -rw, -rx, -ry, -rz
+    sv = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if sv < frames.EPS_ANGLE:  # log_quat's small-angle branch: 2 v / w
+        dx, dy, dz = 2.0 * rx / rw, 2.0 * ry / rw, 2.0 * rz / rw
+    else:
+        k = 2.0 * math.atan2(sv, rw)
+        dx, dy, dz = k * rx / sv, k * ry / sv, k * rz / sv
+    fx, fy, fz = s * dx, s * dy, s * dz  # exp_quat(s dq)
+    ang = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if ang < frames.EPS_ANGLE:
+        ew, ex, ey, ez = 1.0, 0.5 * fx, 0.5 * fy, 0.5 * fz
+        m = math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
+        ew, ex, ey, ez = ew / m, ex / m, ey / m, ez / m
+    else:
+        h = math.sin(0.5 * ang) / ang
+        ew, ex, ey, ez = math.cos(0.5 * ang), h * fx, h * fy, h * fz
+    return qmul_floats(aw, ax, ay, az, ew, ex, ey, ez)
