@@ -58,41 +58,34 @@ def assemble_scan(profiles: list[LaserProfile], poses: list, t_ref: float, p_ref
         raise ValueError(f"assemble_scan: max_points must be >= 1, got {max_points!r}")
     C_BO_ref = frames.quat_to_dcm(q_ref).T
     C_BS, p_BS = T[:3, :3], T[:3, 3]
-    parts = []  # per profile: its kept points (S), their weights, R_i, t_i, its time
-    t_prev = -np.inf
-    for k, (prof, (p_i, q_i)) in enumerate(zip(profiles, poses)):
-        if prof.t < t_prev:
-            raise ValueError(f"assemble_scan: profile {k} time {prof.t!r} s is before the previous {t_prev!r} s")
-        t_prev = prof.t
-        p_i, q_i = _pose(p_i, q_i, f"pose of profile {k}")
-        pts_S = prof.pts_S
-        if pts_S.shape[0] == 0:
-            continue
-        if not np.isfinite(pts_S).all():
-            raise ValueError(f"assemble_scan: profile {k} (t={prof.t!r} s) has non-finite points")
-        q = np.asarray(prof.quality, dtype=float)
-        if q.shape != (pts_S.shape[0],):
-            q = np.broadcast_to(q, (pts_S.shape[0],))
-        C_BOi = C_BO_ref @ frames.quat_to_dcm(q_i)
-        R = C_BOi @ C_BS  # eq. S1-S2
-        t = C_BOi @ p_BS + C_BO_ref @ (p_i - p_ref)
-        good = q > 0
-        # every point kept (the usual case): no gathered copies
-        parts.append((pts_S, q, R, t, float(prof.t)) if good.all() else (pts_S[good], q[good], R, t, float(prof.t)))
-    if not parts:
-        return (np.zeros((0, 3)), np.zeros(0)) + ((np.zeros(0),) if with_times else ())
-    n = sum(P.shape[0] for P, *_ in parts)
+    K = len(profiles)
+    fast = _batch_inputs(profiles, poses)
+    if fast is None:  # something is wrong: the profile-by-profile checks name it (or pass a borderline norm)
+        _check_each(profiles, poses)
+        fast = _batch_inputs(profiles, poses, strict=False)
+    p_O, q_OB, pts_S, q = fast
+    counts = np.array([prof.pts_S.shape[0] for prof in profiles], dtype=np.int64)
+    good = q > 0
+    if not good.all():  # points of zero quality are dropped
+        pts_S, q = pts_S[good], q[good]
+        counts = np.bincount(np.repeat(np.arange(K), counts)[good], minlength=K)
+    # eq. S1-S2 for every profile at once: the same 3x3 products, stacked (numpy's matmul multiplies
+    # each matrix of a stack as it would alone)
+    C_BOi = C_BO_ref @ dcm_batch(q_OB)
+    R = C_BOi @ C_BS
+    t = C_BOi @ p_BS + (C_BO_ref @ (p_O - p_ref)[:, :, None])[:, :, 0]
+    times = np.array([float(prof.t) for prof in profiles])
+    n = int(pts_S.shape[0])
     if voxel_m is None and max_points is not None and n > max_points:
         # the evenly strided subset picked before the transform: only the kept points are moved
         idx = (np.arange(max_points) * n) // max_points
-        ends = np.cumsum([P.shape[0] for P, *_ in parts])
-        cut = np.searchsorted(idx, np.r_[0, ends])
-        parts = [(P[idx[a:b] - (e - P.shape[0])], W[idx[a:b] - (e - P.shape[0])], R, t, tp)
-                 for (P, W, R, t, tp), a, b, e in zip(parts, cut[:-1], cut[1:], ends)]
+        counts = np.diff(np.searchsorted(idx, np.r_[0, np.cumsum(counts)]))
+        pts_S, q = pts_S[idx], q[idx]
         max_points = None
-    pts = np.concatenate([np.ascontiguousarray(P) @ R.T + t for P, _, R, t, _ in parts])
-    w = np.concatenate([W for _, W, *_ in parts])
-    tp = np.concatenate([np.full(P.shape[0], tt) for P, *_, tt in parts])
+    c, ends = counts.tolist(), np.cumsum(counts).tolist()
+    pts = np.concatenate([pts_S[e - m:e] @ R[k].T + t[k] for k, (m, e) in enumerate(zip(c, ends)) if m]
+                         or [np.zeros((0, 3))])
+    w, tp = q, np.repeat(times, counts)
     if voxel_m is not None:
         keys = np.floor(pts / voxel_m).astype(np.int64)
         _, first = np.unique(keys, axis=0, return_index=True)
@@ -102,6 +95,62 @@ def assemble_scan(profiles: list[LaserProfile], poses: list, t_ref: float, p_ref
         idx = (np.arange(max_points) * pts.shape[0]) // max_points
         pts, w, tp = pts[idx], w[idx], tp[idx]
     return (pts, w, tp) if with_times else (pts, w)
+
+
+def dcm_batch(q: np.ndarray) -> np.ndarray:
+    """``C_AB`` ``(K, 3, 3)`` of the quaternions ``q_AB`` ``(K, 4)``: ``frames.quat_to_dcm_floats``'s
+    operations in its order, on columns (Solà 2017, eq. 115)."""
+    w, x, y, z = q.T
+    x2, y2, z2 = x + x, y + y, z + z
+    xx, yy, zz = x * x2, y * y2, z * z2
+    xy, xz, yz = x * y2, x * z2, y * z2
+    wx, wy, wz = w * x2, w * y2, w * z2
+    return np.stack([1.0 - (yy + zz), xy - wz, xz + wy, xy + wz, 1.0 - (xx + zz), yz - wx,
+                     xz - wy, yz + wx, 1.0 - (xx + yy)], axis=1).reshape(-1, 3, 3)
+
+
+def _batch_inputs(profiles, poses, strict: bool = True):
+    """``(p_O (K, 3), q_OB (K, 4), pts_S (N, 3), quality (N,))`` of all profiles stacked, or None
+    (with ``strict``) when a check of :func:`_check_each` might fail: times going backwards, a pose
+    not finite or not of unit norm, a point not finite."""
+    try:
+        p = np.array([pq[0] for pq in poses], dtype=float).reshape(len(poses), 3)
+        q = np.array([pq[1] for pq in poses], dtype=float).reshape(len(poses), 4)
+        pts = np.concatenate([prof.pts_S for prof in profiles] or [np.zeros((0, 3))])
+        w = np.concatenate([_quality(prof) for prof in profiles] or [np.zeros(0)])
+    except (ValueError, TypeError):
+        if strict:
+            return None
+        raise
+    if strict:
+        t = [prof.t for prof in profiles]
+        if any(b < a for a, b in zip(t, t[1:])) or not (np.isfinite(p).all() and np.isfinite(q).all()):
+            return None
+        if len(q) and not (np.abs(np.sqrt(np.einsum("ij,ij->i", q, q)) - 1.0) <= 1e-6).all():
+            return None
+        if pts.shape[1:] != (3,) or not np.isfinite(pts).all():
+            return None
+    return p, q, pts, w
+
+
+def _quality(prof: LaserProfile) -> np.ndarray:
+    q = np.asarray(prof.quality, dtype=float)
+    n = prof.pts_S.shape[0]
+    return q if q.shape == (n,) else np.broadcast_to(q, (n,))
+
+
+def _check_each(profiles, poses) -> None:
+    """The input checks of :func:`assemble_scan` profile by profile: ``ValueError`` naming the first
+    profile whose time goes backwards, whose pose is not a finite position and unit quaternion, or
+    whose points are not finite."""
+    t_prev = -np.inf
+    for k, (prof, (p_i, q_i)) in enumerate(zip(profiles, poses)):
+        if prof.t < t_prev:
+            raise ValueError(f"assemble_scan: profile {k} time {prof.t!r} s is before the previous {t_prev!r} s")
+        t_prev = prof.t
+        _pose(p_i, q_i, f"pose of profile {k}")
+        if prof.pts_S.shape[0] and not np.isfinite(prof.pts_S).all():
+            raise ValueError(f"assemble_scan: profile {k} (t={prof.t!r} s) has non-finite points")
 
 
 def interpolate_pose(t: float, a: tuple, b: tuple) -> tuple[np.ndarray, np.ndarray]:
