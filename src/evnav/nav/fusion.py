@@ -17,7 +17,7 @@ trajectory scans are assembled on (:meth:`DelayedFusion.pose_at`).
 
 from __future__ import annotations
 
-from bisect import bisect_right
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass, replace
 from operator import itemgetter
 from typing import NamedTuple
@@ -145,7 +145,7 @@ class DelayedFusion:
         k = max(i for i, c in enumerate(self._ckpts) if c.event_index <= pos)
         start = self._ckpts[k]
         self._restore(start)
-        self._hist = [h for h in self._hist if h[0] < start.t - EPS_T]
+        del self._hist[bisect_left(self._hist, start.t - EPS_T, key=_time):]  # times never decrease
         self.record_pose()
         later: dict[int, list[int]] = {}  # event index -> the checkpoints after k saved there, rewritten on the way
         for j in range(k + 1, len(self._ckpts)):
@@ -177,7 +177,7 @@ class DelayedFusion:
             del self._events[:drop]
             self._ckpts = [replace(c, event_index=c.event_index - drop) for c in self._ckpts]
         keep_t = min(self._ckpts[0].t, self.ekf.t - self.history_s)
-        i = next((k for k, h in enumerate(self._hist) if h[0] >= keep_t), len(self._hist)) - 1
+        i = bisect_left(self._hist, keep_t, key=_time) - 1  # the last entry before keep_t
         if i > 0:
             del self._hist[:i]
 

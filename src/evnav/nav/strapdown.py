@@ -167,16 +167,6 @@ def imu_floats(imu: ImuSample, checked: bool = False) -> tuple[float, float, flo
     return wx, wy, wz, fx, fy, fz
 
 
-def half_increment(ax: float, ay: float, az: float) -> tuple[float, float, float, float]:
-    """``exp_quat(a / 2)`` for the rotation vector ``a`` [rad], as floats (Solà 2017, eq. 101)."""
-    ang = math.sqrt(ax * ax + ay * ay + az * az)
-    if ang < 1e-8:
-        s = 0.25  # sin(ang/4)/ang -> 1/4
-        return 1.0 - ang * ang / 32.0, s * ax, s * ay, s * az
-    s = math.sin(0.25 * ang) / ang
-    return math.cos(0.25 * ang), s * ax, s * ay, s * az
-
-
 def qmul_floats(aw, ax, ay, az, bw, bx, by, bz):
     """Hamilton product of two quaternions given as floats (Solà 2017, eq. 12)."""
     return (aw * bw - ax * bx - ay * by - az * bz,
@@ -185,24 +175,29 @@ def qmul_floats(aw, ax, ay, az, bw, bx, by, bz):
             aw * bz + ax * by - ay * bx + az * bw)
 
 
-def _orbit_left(c, s, w, x, y, z):
-    """``(c, 0, s, 0) ⊗ (w, x, y, z)``: the orbit-frame rotation about y_O applied on the left."""
-    return c * w - s * y, c * x + s * z, c * y + s * w, c * z - s * x
-
-
 def attitude_step(q, n, dt, dthx, dthy, dthz):
     """Mid-interval and end attitudes ``(q_mid, q_end)`` as float 4-tuples (eq. 6, exact form).
 
     ``q_end = exp(-omega_IO_O dt) ⊗ q ⊗ exp(dtheta)``, ``q_mid`` the same with ``dt/2``, ``dtheta/2``;
-    ``q_end`` is normalised.
+    ``q_end`` is normalised. ``exp(dtheta/2)`` (Solà 2017, eq. 101), the products (eq. 12, as
+    :func:`qmul_floats`) and the orbit rotation about y_O on the left written out (the IMU-rate path).
     """
     _, c1, s1, c2, s2 = _step_constants(n, dt)
-    hw, hx, hy, hz = half_increment(dthx, dthy, dthz)
+    ang = math.sqrt(dthx * dthx + dthy * dthy + dthz * dthz)  # half_increment(dtheta)
+    if ang < 1e-8:
+        hw, k = 1.0 - ang * ang / 32.0, 0.25
+    else:
+        hw, k = math.cos(0.25 * ang), math.sin(0.25 * ang) / ang
+    hx, hy, hz = k * dthx, k * dthy, k * dthz
     # exp(dtheta) = exp(dtheta/2)^2 = (hw^2 - |h|^2, 2 hw h)
     ew, ex, ey, ez = hw * hw - hx * hx - hy * hy - hz * hz, 2 * hw * hx, 2 * hw * hy, 2 * hw * hz
     qw, qx, qy, qz = q
-    qm = _orbit_left(c2, s2, *qmul_floats(qw, qx, qy, qz, hw, hx, hy, hz))
-    ww, wx, wy, wz = _orbit_left(c1, s1, *qmul_floats(qw, qx, qy, qz, ew, ex, ey, ez))
+    mw, mx, my, mz = (qw * hw - qx * hx - qy * hy - qz * hz, qw * hx + qx * hw + qy * hz - qz * hy,  # q ⊗ h
+                      qw * hy - qx * hz + qy * hw + qz * hx, qw * hz + qx * hy - qy * hx + qz * hw)
+    qm = c2 * mw - s2 * my, c2 * mx + s2 * mz, c2 * my + s2 * mw, c2 * mz - s2 * mx  # (c, 0, s, 0) ⊗ m
+    mw, mx, my, mz = (qw * ew - qx * ex - qy * ey - qz * ez, qw * ex + qx * ew + qy * ez - qz * ey,  # q ⊗ e
+                      qw * ey - qx * ez + qy * ew + qz * ex, qw * ez + qx * ey - qy * ex + qz * ew)
+    ww, wx, wy, wz = c1 * mw - s1 * my, c1 * mx + s1 * mz, c1 * my + s1 * mw, c1 * mz - s1 * mx
     k = 1.0 / math.sqrt(ww * ww + wx * wx + wy * wy + wz * wz)
     if ww < 0.0:
         k = -k
