@@ -23,6 +23,20 @@ from evnav.nav.shape import ShapeQueries
 MATCH_ROT_SCALE_M = 0.1  # rotation→length [m] in the matcher's step [dp, L dθ]: a scan patch's width (docs/matching.md sec. 5)
 MIN_EIG = 1e-3  # normalised information below which a direction counts as unobserved
 _MAD_TO_SIGMA = 1.4826  # Gaussian: sigma = 1.4826 · median(|r|)
+_I3 = np.eye(3)
+_I3.setflags(write=False)
+
+
+def exp_so3(phi: np.ndarray) -> np.ndarray:
+    """:func:`evnav.frames.exp_so3` of a float64 3-vector ``phi`` [rad] (Rodrigues), its operations in
+    its order without its wrappers (the matcher's step, once per iteration): the norm as numpy's
+    ``sqrt(phi . phi)``, ``skew(phi)``, ``I + (sin a / a) K + ((1 - cos a) / a^2) K @ K``."""
+    a = math.sqrt(phi.dot(phi))
+    x, y, z = phi.tolist()
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    if a < frames.EPS_ANGLE:
+        return _I3 + K + 0.5 * K @ K
+    return _I3 + (math.sin(a) / a) * K + ((1.0 - math.cos(a)) / (a * a)) * K @ K
 
 
 @dataclass(frozen=True)
@@ -225,7 +239,7 @@ def _solve(pts, w_prior, o_B, T0, n_pts, max_iter, huber_m, reject_m, sigma_m, m
         Jw = J * w[:, None]
         H = Jw.T @ J
         g = Jw.T @ r
-        w_sum = float(w.sum())
+        w_sum = float(np.add.reduce(w))  # w.sum() without its wrapper
         lam, V = np.linalg.eigh(H)
         keep = lam > min_eig * w_sum
         dy = -V[:, keep] @ ((V[:, keep].T @ g) / lam[keep])  # eq. M5, constrained subspace only
@@ -238,7 +252,7 @@ def _solve(pts, w_prior, o_B, T0, n_pts, max_iter, huber_m, reject_m, sigma_m, m
             size = reject_m
         step_sd = math.sqrt(max(float(dy @ H @ dy), 0.0)) / sigma_m  # the step in standard deviations
         p = p + dy[:3]
-        C = C @ frames.exp_so3(dy[3:] / L)
+        C = C @ exp_so3(dy[3:] / L)
         if size >= shrink_below_m:
             continue
         new_gate = min(gate, max(4.0 * sigma_m, gate_k * _MAD_TO_SIGMA * _median(np.abs(r[inl]))))
@@ -260,7 +274,7 @@ def _solve(pts, w_prior, o_B, T0, n_pts, max_iter, huber_m, reject_m, sigma_m, m
     # along them while the gate was wide (edge points on side faces) are taken back (eq. M5b).
     y = np.concatenate([p - T0[:3, 3], L * frames.log_so3(T0[:3, :3].T @ C)])
     y = Vk @ (Vk.T @ y)
-    p, C = T0[:3, 3] + y[:3], T0[:3, :3] @ frames.exp_so3(y[3:] / L)
+    p, C = T0[:3, 3] + y[:3], T0[:3, :3] @ exp_so3(y[3:] / L)
     info = (Vk * lam[keep]) @ Vk.T / np.outer(scale, scale) / sigma_m**2  # eq. M6, solved directions only
     return MatchResult(T_TB=frames.transform(C, p), info=0.5 * (info + info.T), n_inliers=int(r_in.size),
                        rms_m=float(np.sqrt(np.mean(r_in**2))), converged=converged, iterations=it,
