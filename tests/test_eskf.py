@@ -802,3 +802,21 @@ def test_checked_imu_floats_are_the_checked_ones():
         sd.imu_floats(bad)
     with pytest.raises(ValueError, match="omega_IB_B"):
         bad.check()
+
+
+def test_nav_state_read_again_is_the_same_object_until_the_estimate_changes():
+    """Two reads with nothing in between give the same (frozen) NavState; a new status, a sample or a
+    restore give a new one, equal to the estimate then."""
+    ekf = ek.ErrorStateEKF(nominal(), _P0(), N, NOISE, prediction="imu", cov_every=10, **ek.TEXTBOOK)
+    run = _imu_run(25)
+    for imu in run[:13]:
+        ekf.predict(imu)
+    a = ekf.nav_state()
+    assert ekf.nav_state() is a and ekf.nav_state("lost") is not a and ekf.nav_state("lost").status == "lost"
+    saved = ekf.snapshot()
+    ekf.predict(run[13])
+    b = ekf.nav_state()
+    assert b is not a and b.t == run[13].t and np.array_equal(b.P, ekf.P) and np.array_equal(b.p_O, ekf.x.p_O)
+    ekf.restore(saved)
+    c = ekf.nav_state()
+    assert c is not a and c.t == a.t and np.array_equal(c.P, a.P) and np.array_equal(c.omega_OB_B, a.omega_OB_B)

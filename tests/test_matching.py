@@ -274,3 +274,11 @@ def test_iteration_limit_with_large_steps_reports_not_converged(featured):
     pts = _scan(featured, T_FEAT, rng, n=800)
     r = match_scan(featured, pts, _perturb(T_FEAT, [0.02, -0.02, 0.01], [0.0, 0.0, 0.03]), max_iter=1)
     assert not r.converged and r.reason.startswith("max_iter 1 reached")
+
+
+def test_step_exp_so3_equals_frames():
+    """The matcher's ``exp_so3`` against evnav.frames' on random rotation vectors, small-angle branch too."""
+    from evnav.nav.matching import exp_so3
+    rng = np.random.default_rng(9)
+    for phi in np.concatenate([rng.standard_normal((200, 3)), 1e-9 * rng.standard_normal((50, 3)), np.zeros((1, 3))]):
+        np.testing.assert_allclose(exp_so3(phi), frames.exp_so3(phi), rtol=0, atol=1e-15)

@@ -133,3 +133,82 @@ def test_subset_picked_before_the_transform_is_the_strided_subset_of_the_whole_s
         idx = (np.arange(min(m, n)) * n) // min(m, n)
         np.testing.assert_allclose(pts, whole[idx], rtol=0, atol=1e-12)
         assert np.array_equal(w, w_whole[idx]) and np.array_equal(t, t_whole[idx])
+
+
+def _random_unit(rng, k):
+    q = rng.standard_normal((k, 4))
+    return q / np.linalg.norm(q, axis=1)[:, None]
+
+
+def test_slerp_floats_equals_the_frames_composition():
+    """``slerp_floats`` against ``q0 ⊗ exp_quat(s log_quat(q0* ⊗ q1))`` in evnav.frames, for random
+    pairs: far apart, on opposite hemispheres (the shorter arc), and 1e-10 apart (log_quat's and
+    exp_quat's small-angle branches)."""
+    from evnav.nav.scan import slerp_floats
+    rng = np.random.default_rng(5)
+    q0s = _random_unit(rng, 300)
+    far = _random_unit(rng, 100)
+    near = q0s[200:] + 1e-10 * rng.standard_normal((100, 4))
+    q1s = np.concatenate([far, -q0s[100:200] + 0.3 * rng.standard_normal((100, 4)), near])
+    q1s /= np.linalg.norm(q1s, axis=1)[:, None]
+    worst = 0.0
+    for q0, q1, s in zip(q0s, q1s, rng.uniform(0, 1, 300)):
+        want = frames.quat_mul(q0, frames.exp_quat(s * frames.log_quat(frames.quat_mul(frames.quat_conj(q0), q1))))
+        worst = max(worst, float(np.abs(np.array(slerp_floats(*q0, *q1, s)) - want).max()))
+    assert worst <= 1e-15
+    with pytest.raises(ValueError, match="no direction"):
+        slerp_floats(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5)
+
+
+def test_dcm_batch_is_quat_to_dcm_row_by_row():
+    from evnav.nav.scan import dcm_batch
+    q = _random_unit(np.random.default_rng(6), 200) * np.random.default_rng(7).uniform(0.5, 2.0, (200, 1))
+    C = dcm_batch(q)
+    assert C.shape == (200, 3, 3) and all(np.array_equal(C[k], frames.quat_to_dcm(q[k])) for k in range(200))
+
+
+def test_empty_and_dropped_profiles_with_and_without_voxels_are_eq_s1_s2_point_by_point():
+    """Profiles with no points and profiles whose every point has zero quality, among others: the
+    assembled points, weights and times are eq. S1-S2 point by point on the points of quality > 0,
+    in order (no subset), and the voxel filter keeps the first point of each voxel of those."""
+    rng = np.random.default_rng(8)
+    times = np.arange(9) / 9.0
+    profiles = []
+    for k, p in enumerate(make_profiles([rng.uniform(-1, 1, (0 if k in (2, 5) else 23, 3)) + [0, 0, 2.6]
+                                         for k in range(len(times))], times)):
+        q = rng.uniform(0.0, 1.0, p.quality.size) * (k != 6)  # profile 6: every point dropped
+        q[rng.random(q.size) < 0.3] = 0.0
+        profiles.append(LaserProfile(t=p.t, pts_S=p.pts_S, quality=q, pixel_v=p.pixel_v))
+    poses = [truth(t) for t in times]
+    p_ref, q_ref = truth(0.5)
+    C_BO = frames.quat_to_dcm(q_ref).T
+    want, w_want, t_want = [], [], []
+    for prof, (p, q) in zip(profiles, poses):
+        for x_S, w in zip(prof.pts_S, prof.quality):
+            if w > 0:
+                want.append(C_BO @ (p + frames.quat_to_dcm(q) @ (T_BS[:3, :3] @ x_S + T_BS[:3, 3]) - p_ref))
+                w_want.append(w)
+                t_want.append(prof.t)
+    want = np.array(want)
+    pts, w, t = assemble_scan(profiles, poses, 0.5, p_ref, q_ref, T_BS, with_times=True)
+    np.testing.assert_allclose(pts, want, rtol=0, atol=1e-12)
+    assert np.array_equal(w, w_want) and np.array_equal(t, t_want)
+    vox = 0.4
+    keys = [tuple(k) for k in np.floor(pts / vox).astype(int)]
+    first = sorted({k: i for i, k in reversed(list(enumerate(keys)))}.values())
+    pv, wv = assemble_scan(profiles, poses, 0.5, p_ref, q_ref, T_BS, voxel_m=vox)
+    assert np.array_equal(pv, pts[first]) and np.array_equal(wv, w[first])
+
+
+def test_the_first_bad_profile_is_named():
+    """The stacked checks defer to the profile-by-profile ones: the error names the first profile at fault."""
+    ref = truth(0.0)
+    good = LaserProfile(t=0.0, pts_S=np.ones((3, 3)), quality=np.ones(3), pixel_v=np.zeros(3))
+    nan = LaserProfile(t=0.1, pts_S=np.array([[0.0, 0.0, np.nan]]), quality=np.ones(1), pixel_v=np.zeros(1))
+    early = LaserProfile(t=0.05, pts_S=np.ones((3, 3)), quality=np.ones(3), pixel_v=np.zeros(3))
+    with pytest.raises(ValueError, match="profile 1 .* non-finite"):
+        assemble_scan([good, nan, early], [ref] * 3, 0.0, *ref, np.eye(4))
+    with pytest.raises(ValueError, match="pose of profile 1: q_OB"):
+        assemble_scan([good, good, nan], [ref, (ref[0], 2 * ref[1]), ref], 0.0, *ref, np.eye(4))
+    with pytest.raises(ValueError, match="pose of profile 0: position"):
+        assemble_scan([good], [(np.ones(2), ref[1])], 0.0, *ref, np.eye(4))

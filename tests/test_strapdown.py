@@ -366,3 +366,20 @@ def test_float_translation_step_equals_the_matrix_product():
         scale = np.abs(Phi) @ np.abs(np.concatenate([x.p_O, x.v_O])) + np.abs(Gam) @ np.abs(Cm @ f)
         assert np.all(np.abs(np.concatenate([got.p_O, got.v_O]) - want) <= 1e-15 * scale + 1e-300)
         assert np.array_equal(got.q_OB, np.array(qe)) and got.t == dt
+
+
+def test_attitude_step_is_the_quaternion_composition():
+    """``attitude_step`` written out against eq. 6 in evnav.frames: ``q_end = exp_quat((0, n dt, 0)) ⊗ q
+    ⊗ exp_quat(dtheta)`` (normalised, w >= 0) and ``q_mid`` the same over ``dt/2`` and ``dtheta/2``;
+    increments down to 1e-10 rad (the small-angle branch)."""
+    from evnav.frames import exp_quat, quat_mul, quat_normalize
+    rng = np.random.default_rng(22)
+    for k in range(300):
+        n, dt = float(10.0 ** rng.uniform(-4, -1)), float(rng.uniform(1e-3, 1.0))
+        q = quat_normalize(rng.standard_normal(4))
+        th = rng.standard_normal(3) * (1e-10 if k % 3 == 0 else 1e-2)
+        qm, qe = sd.attitude_step(q.tolist(), n, dt, *th)
+        want_e = quat_normalize(quat_mul(quat_mul(exp_quat([0.0, n * dt, 0.0]), q), exp_quat(th)))
+        want_m = quat_mul(quat_mul(exp_quat([0.0, 0.5 * n * dt, 0.0]), q), exp_quat(0.5 * th))
+        np.testing.assert_allclose(qe, want_e, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(qm, want_m, rtol=0, atol=1e-15)
