@@ -9,9 +9,13 @@ navigator is fed those inputs ``repeats`` times and each kind is timed (process 
 ``--save FILE`` writes the states read (``.npz``); ``--check FILE`` compares them bit for bit with
 a file written by another version of the code (run that version with its ``src`` on ``PYTHONPATH``).
 
+``--profile KIND`` (``imu``, ``cmd``, ``prof``, ``state`` or ``all``) profiles one more run of the
+navigator alone under cProfile, only inside the calls of that kind, and prints the 40 costliest
+functions by their own time.
+
 Usage: ``python benchmarks/bench_onboard.py [seconds] [repeats] [--save FILE | --check FILE]
-[--set section.key=value ...]`` (default 60 s, 3 runs; ``--set`` as on the command line, e.g.
-``--set nav.max_scan_points=1000``).
+[--profile KIND] [--set section.key=value ...]`` (default 60 s, 3 runs; ``--set`` as on the command
+line, e.g. ``--set nav.max_scan_points=1000``).
 """
 
 from __future__ import annotations
@@ -65,13 +69,34 @@ def _fly(cfg, events) -> tuple[dict[str, float], list]:
     return t, states
 
 
+def profile(cfg, events, kind: str) -> None:
+    """cProfile of one more run of the navigator on ``events``, inside the calls of ``kind`` only
+    (``all``: every call); the 40 costliest functions by own time to stdout."""
+    import cProfile
+    import pstats
+
+    nav = build(cfg).navigator
+    calls = {"imu": nav.on_imu, "cmd": nav.on_command, "prof": nav.on_profile, "state": lambda _: nav.state()}
+    pr = cProfile.Profile()
+    for k, msg in events:
+        if kind in ("all", k):
+            pr.enable()
+            calls[k](msg)
+            pr.disable()
+        else:
+            calls[k](msg)
+    pstats.Stats(pr).sort_stats("tottime").print_stats(40)
+
+
 NAMES = {"imu": "on_imu (prediction, landing fixes)", "cmd": "on_command (accelerometer update)",
          "prof": "on_profile (scan windows)", "state": "state() reads"}
 
 
-def measure(seconds: float = 60.0, repeats: int = 3, sets: tuple[str, ...] = ()) -> tuple[dict[str, float], list]:
+def measure(seconds: float = 60.0, repeats: int = 3, sets: tuple[str, ...] = (),
+            profile_kind: str | None = None) -> tuple[dict[str, float], list]:
     """``({input: CPU ms per simulated second (median of repeats)}, the states of the last run)``;
-    ``sets`` settings ``section.key=value`` on top of the default mission."""
+    ``sets`` settings ``section.key=value`` on top of the default mission; ``profile_kind``: then
+    :func:`profile` of that kind of call."""
     limit_threads(1)
     cfg = parse_config({"duration_s": seconds, "seed": 1})
     cfg = override(cfg, parse_sets(list(sets))) if sets else cfg
@@ -79,6 +104,8 @@ def measure(seconds: float = 60.0, repeats: int = 3, sets: tuple[str, ...] = ())
     loop.closed_loop(build(cfg), seconds, tap=tap)
     runs = [_fly(cfg, tap.events) for _ in range(repeats)]
     med = {k: 1e3 * statistics.median(r[0][k] for r in runs) / seconds for k in runs[0][0]}
+    if profile_kind:
+        profile(cfg, tap.events, profile_kind)
     return med, runs[-1][1]
 
 
@@ -100,7 +127,7 @@ def _arrays(states) -> dict[str, np.ndarray]:
 if __name__ == "__main__":
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
     opts, sets = {}, []
-    for flag in ("--save", "--check"):
+    for flag in ("--save", "--check", "--profile"):
         if flag in sys.argv:
             opts[flag] = sys.argv[sys.argv.index(flag) + 1]
             args.remove(opts[flag])
@@ -109,7 +136,10 @@ if __name__ == "__main__":
             sets.append(sys.argv[i + 1])
             args.remove(sys.argv[i + 1])
     secs, reps = (float(args[0]) if args else 60.0), (int(args[1]) if len(args) > 1 else 3)
-    med, states = measure(secs, reps, tuple(sets))
+    kind = opts.get("--profile")
+    if kind not in (None, "imu", "cmd", "prof", "state", "all"):
+        sys.exit(f"bench_onboard: --profile {kind!r} is not one of imu, cmd, prof, state, all")
+    med, states = measure(secs, reps, tuple(sets), kind)
     for k, v in med.items():
         print(f"{NAMES[k]:38s} {v:8.2f} ms/sim-s")
     total = sum(med.values())
