@@ -92,6 +92,7 @@ def scan_fix(model: ShapeQueries, profiles: list[LaserProfile], poses: list, x: 
         extra = {"acquired": True, "hypotheses": acq.n_hypotheses, "resolved": acq.resolved,
                  "candidates": len(acq.candidates)}
         result = acq.result
+        point_info = acq.candidates[0].result.info if acq.candidates else None  # the pick's own match's
         if result is None:
             return ScanOutcome(no_fix(t_ref, f"acquire: {acq.reason}", pts_B.shape[0]), extra)
         if verify_sigma_m > 0.0 and verify_pick_m > 0.0:  # the pick's directions must pull the matcher back
@@ -107,11 +108,16 @@ def scan_fix(model: ShapeQueries, profiles: list[LaserProfile], poses: list, x: 
             result, extra["verify"] = verify_match(
                 model, pts_B, T_TB, result, P_T, match_kwargs=match_kwargs,
                 info_rot_scale_m=info_rot_scale_m, info_eig_min=info_eig_min, min_sigma_m=verify_sigma_m)
+    if not acquiring:
+        point_info = result.info
     fix = to_pose_fix(result, T_OT, t_ref)
     if assembly_errors:
         C_BO = frames.quat_to_dcm(x.q_OB).T
-        sens = assembly_sensitivity(model, pts_B, t_pts - t_ref, result, C_BO @ x.v_O, C_BO, T_OT,
-                                    sigma_m=match_kwargs.get("sigma_m", 5e-4),
+        # the matcher's solution moves with the assembly's errors through its own point-to-plane
+        # information, not the acquisition's pins: along a pinned direction the points do not pull, and
+        # the pin's small information would amplify (Lambda^+) a shift the matcher never makes
+        sens = assembly_sensitivity(model, pts_B, t_pts - t_ref, replace(result, info=point_info), C_BO @ x.v_O,
+                                    C_BO, T_OT, sigma_m=match_kwargs.get("sigma_m", 5e-4),
                                     huber_m=match_kwargs.get("huber_m", 5e-3))
         fix = replace(fix, sens=sens)
     extra.update(rms_m=float(result.rms_m), iterations=int(result.iterations), n_inliers=int(result.n_inliers))
