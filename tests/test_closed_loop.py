@@ -204,6 +204,22 @@ def test_bad_start_seed5_keeps_its_along_track_velocity(margin):
 
 
 @pytest.mark.slow
+def test_bad_start_pitch_sigma_not_taken_by_an_acquisition_pin(margin):
+    """Issue 13: `bad-start` seeds 23 and 38 left their pitch 3 sigma at t = 15-18 s (104.9 and 19.0 s
+    beyond it at 120 s on 5f0019a). The acquired fixes of t = 14-15 s carried an assembly sensitivity
+    computed with the acquisition's pins in their information (15 mm directions the points do not pull
+    along): Lambda^+ amplified the scan's assembly error along them to 10-96 mm of predicted fix shift,
+    which the innovation (1-3 mm) contradicted, and the filter read it as a measurement of pitch (sigma
+    2.2 -> 1.2 deg, 1.9 -> 0.9 deg, the error 2.6-3.3 deg unchanged). The sensitivity now comes from the
+    pick's own match (docs/navigation.md, sec. 4). Seen over 0-20 s: max |pitch error| / sigma 1.70
+    (23) and 1.75 (38), at +1e-12 1.70 and 1.69; before (5f0019a) 3.54 and 3.04, seed 23 at -1e-12 3.47."""
+    for seed in (23, 38):
+        e = run(resolve_scenario("bad-start", {"duration_s": 20, "seed": seed}), write=False).log["err"]
+        ratio = np.abs(e["att_err_B"][:, 1]) / e["sigma_att_B"][:, 1]
+        margin(f"seed {seed}: max pitch error / sigma over 0-20 s", float(ratio.max()), "<", 2.5)
+
+
+@pytest.mark.slow
 def test_laser_dropout_seed31_along_track(margin):
     """Issue 13: a `laser-dropout` seed outside 1-20 (31; the dropout is at 270 s, so 120 s is the
     default mission) took a wrong along-track acquisition at t = 71 s (its search conditioned on a
