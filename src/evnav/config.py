@@ -483,6 +483,20 @@ class SurveyConfig(_Model):
         20, ge=1, le=100000, description="coverage: a cell is covered with this many points at incidence <= "
                                          "60 deg within the laser's calibrated range [-]",
     )
+    fill: StrictBool = Field(
+        True, description="fill-in passes after the strips: along each predicted gap, the sensor rolled about the "
+                           "track to look under what shades it, kept where it adds coverage (docs/survey.md sec. 6) [-]",
+    )
+    fill_roll_max_deg: Float = Field(
+        16.0, gt=0.0, le=30.0,
+        description="fill-in passes: the largest roll about the track tried (incidence stays within the fan's "
+                    "half-angle of it, far below the 60 deg coverage rule) [deg]",
+    )
+    fill_gap_min_cm2: Float = Field(
+        10.0, gt=0.0, le=1e4,
+        description="fill-in passes: a predicted gap this large gets one, and a pass is kept only if it adds this "
+                    "much covered area [cm2]",
+    )
 
     @model_validator(mode="after")
     def _directions(self):

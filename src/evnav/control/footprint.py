@@ -252,16 +252,18 @@ def reference_poses(path, t: np.ndarray, step_s: float = 0.2) -> tuple[np.ndarra
 
 def predict_coverage(model: ShapeModel, path, footprint: LaserFootprint, cells: RegionCells, *,
                      min_points: float, laser_rate_hz: float, ray_step: int = 8,
-                     batch: int = 300) -> CoveragePrediction:
+                     batch: int = 300, t_from_s: float = 0.0) -> CoveragePrediction:
     """Ray-cast the fan from the planned sensor poses of ``path`` (``reference(t)``, ``duration_s``)
     at the laser's rate ``laser_rate_hz`` [Hz], every ``ray_step``-th ray; each hit stands for
     ``ray_step`` measured points; :func:`covered_share` counts them in the region's cells. Profiles
     fall where they will be flown (1 mm apart at 3 cm/s); the rays are thinned across track (every
     8th: 1 mm apart at 0.6 m, a fifth of a 5 mm cell), so a cell's count is its flown count to
-    within a ray's share."""
+    within a ray's share. ``t_from_s`` [s]: only the profiles after this time (the rest of a path whose
+    start was predicted before, :func:`add_coverage`)."""
     if not (isinstance(ray_step, int) and ray_step >= 1):
         raise ValueError(f"ray_step must be an integer >= 1, got {ray_step!r}")
     t = np.arange(0.0, path.duration_s + 1e-9, 1.0 / laser_rate_hz)
+    t = t[t > t_from_s + 1e-9] if t_from_s > 0.0 else t
     p_T, C_TB = reference_poses(path, t)
     pts = []
     for i in range(0, len(t), batch):
@@ -271,3 +273,11 @@ def predict_coverage(model: ShapeModel, path, footprint: LaserFootprint, cells: 
     weight = float(ray_step)
     share, counts = covered_share(pts, weight, cells, min_points)
     return CoveragePrediction(share, counts, cells, pts, weight, len(t), min_points)
+
+
+def add_coverage(a: CoveragePrediction, b: CoveragePrediction) -> CoveragePrediction:
+    """The prediction of flying the profiles of both ``a`` and ``b`` (same cells, weight and rule)."""
+    counts = a.counts + b.counts
+    covered = counts >= a.min_points
+    return CoveragePrediction(float(a.cells.area_m2[covered].sum() / a.cells.area_m2.sum()), counts, a.cells,
+                              np.vstack([a.points_T, b.points_T]), a.weight, a.poses + b.poses, a.min_points)

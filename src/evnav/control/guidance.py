@@ -164,6 +164,14 @@ class InspectionPath:
         return a, w
 
 
+def fixed_heading(normal_T: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """``C_TR`` (N, 3, 3) with z_R = −normal and x_R along ``a`` (projected across z_R), whichever way the
+    pass runs (a survey's strips and fill-in passes: the return strips are flown backwards)."""
+    z = -unit_rows(normal_T)
+    x = unit_rows(a[None] - (z @ a)[:, None] * z)
+    return np.stack([x, np.cross(z, x), z], axis=2)
+
+
 def principal_axes(model: ShapeModel) -> tuple[np.ndarray, np.ndarray]:
     """Area-weighted centroid [m] and principal axes (rows, longest first) of the model surface
     (PCA of triangle centroids weighted by area, so tessellation density does not bias it)."""

@@ -20,7 +20,11 @@ with an approach from the start pose (docs/survey.md).
 4. Strips (and the approach, a pass from over ``start_T`` to the first strip) are joined by pivots
    (:mod:`evnav.control.path`: stop, move straight to the next start while turning on a σ profile),
    and flown on the same speed profile as the multi-leg paths; the whole path's clearance is checked.
-5. With a sortie's time or propellant limited, whole strips are split into sorties, each with its own
+5. With ``fill``, the strips' predicted coverage is ray-cast and each uncovered patch larger than the
+   gap threshold gets a fill-in pass along the strips with the sensor rolled about the track to look
+   under what shades it, kept where it adds coverage (:mod:`evnav.control.fill`); the passes are flown
+   after the strips, joined by pivots.
+6. With a sortie's time or propellant limited, whole strips are split into sorties, each with its own
    approach (:mod:`evnav.control.sorties`).
 """
 
@@ -34,8 +38,9 @@ from scipy.ndimage import median_filter
 
 from evnav.constants import G0
 from evnav.control.clearance import REQUIRED_M, Gap, check_chords
-from evnav.control.footprint import LaserFootprint, region_samples
-from evnav.control.guidance import STANDOFF_RANGE_M, plan_pass, unit_rows
+from evnav.control.fill import FillPass, Patch, plan_fills
+from evnav.control.footprint import CoveragePrediction, LaserFootprint, RegionCells, predict_coverage, region_samples
+from evnav.control.guidance import STANDOFF_RANGE_M, fixed_heading, plan_pass
 from evnav.control.path import ACCEL_MAX_MPS2, RATE_MAX_RAD_S, LegPath, _speed_profile, leg_path
 from evnav.control.sorties import Sortie, SortieError, split_sorties
 from evnav.geometry.region import exterior
@@ -65,7 +70,10 @@ class SurveyPlan:
     ``strips_planned``), the ``swath_m`` and strip ``spacing_m`` [m], the region's area [m²] and frame
     (``strip_axis_T``, ``up_T``), the ``gaps`` left out for clearance, the least ``clearance_m`` [m] and
     the ``sorties`` (:mod:`evnav.control.sorties`; one when no limit splits it; their time and length
-    summed in ``time_s``, ``length_m``)."""
+    summed in ``time_s``, ``length_m``); the fill-in passes ``fills`` flown after the strips for the
+    uncovered ``patches`` the strips alone leave (:mod:`evnav.control.fill`), and what they add to the
+    time ``fill_time_s`` [s] and the propellant ``fill_kg`` [kg]; with them the region's ``cells`` and the
+    strips' ``base_coverage`` (the path up to the last strip's end, which the fills leave as it was)."""
 
     path: LegPath
     strips: int
@@ -78,6 +86,13 @@ class SurveyPlan:
     clearance_m: float
     gaps: list[Gap] = field(default_factory=list)
     sorties: list[Sortie] = field(default_factory=list)
+    fills: list[FillPass] = field(default_factory=list)
+    patches: list[Patch] = field(default_factory=list)
+    fill_time_s: float = 0.0
+    fill_kg: float = 0.0
+    cells: RegionCells | None = None
+    base_coverage: CoveragePrediction | None = None
+    base_duration_s: float = 0.0
 
     @property
     def time_s(self) -> float:
@@ -148,13 +163,18 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
                 clearance_m: float = REQUIRED_M, standoff_max_m: float = STANDOFF_RANGE_M[1], start_T=None,
                 strip_axis_T=None, up_T=None, smooth_m: float = 0.5, reach_m: float | None = None,
                 spacing_m: float = 0.01, sortie_max_s: float | None = None, sortie_max_kg: float | None = None,
-                kg_of=None, edge_margin_m: float = EDGE_MARGIN_M) -> SurveyPlan:
+                kg_of=None, edge_margin_m: float = EDGE_MARGIN_M, fill: dict | None = None) -> SurveyPlan:
     """Boustrophedon survey of the region ``faces`` clipped to the box ``box_min_T``-``box_max_T`` [m]
     (module docstring; the stripe ``edge_margin_m`` [m] past its edges, at most half a swath), split
     into sorties of at most ``sortie_max_s`` [s] and ``sortie_max_kg`` [kg] (``kg_of(path)`` the
     propellant [kg]; both None: one sortie). ``SurveyError`` for a region without
     area or narrower than the swath, none of whose strips can be flown clear of the structure, or with
-    a strip that alone exceeds a sortie's limit."""
+    a strip that alone exceeds a sortie's limit.
+
+    ``fill`` (None: none) adds fill-in passes after the strips (:func:`evnav.control.fill.plan_fills`,
+    step 5): ``cells`` (the region's :class:`~evnav.control.footprint.RegionCells`), ``min_points``,
+    ``laser_rate_hz`` [Hz], ``ray_step`` (as :func:`~evnav.control.footprint.predict_coverage`),
+    ``min_area_m2`` [m²] (the patches filled and the least area a pass must add) and ``roll_max_rad`` [rad]."""
     if len(faces) == 0:
         raise SurveyError("the region selects no face of the model: move or widen its box, or widen its cone",
                           "region")
@@ -191,7 +211,7 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
                 raise SurveyError(f"strip {k}: {e}", "region") from None
             continue
         gaps += [Gap(f"strip {k}", g.start_T, g.end_T, g.length_m, g.clearance_m) for g in strip.gaps]
-        segments.append((f"strip {k}", strip.p_T, strip.tangent_T, _fixed_heading(strip.normal_T, a),
+        segments.append((f"strip {k}", strip.p_T, strip.tangent_T, fixed_heading(strip.normal_T, a),
                          np.full(len(strip.p_T), speed_mps)))
     if not segments:
         raise SurveyError("no strip of the region can be flown clear of the structure (gaps everywhere)", "region")
@@ -227,6 +247,24 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
         a0 = approach(strips[0])
         return _assemble(([a0] if a0 is not None else []) + list(strips), speed_mps)
 
+    fills, patches, fill_time, fill_kg = [], [], 0.0, 0.0
+    if fill is not None:
+        base = build(segments)
+        cov = predict_coverage(model, base, footprint, fill["cells"], min_points=fill["min_points"],
+                               laser_rate_hz=fill["laser_rate_hz"], ray_step=fill["ray_step"])
+        fills, patches = plan_fills(
+            model, footprint, fill["cells"], cov.counts, (c, a, wx, u), min_points=fill["min_points"],
+            min_area_m2=fill["min_area_m2"], roll_max_rad=fill["roll_max_rad"], standoff_m=standoff_m,
+            speed_mps=speed_mps, laser_rate_hz=fill["laser_rate_hz"], ray_step=fill["ray_step"], stripe_x_m=x_s,
+            margin_m=edge_margin_m, clearance_m=clearance_m, standoff_max_m=standoff_max_m,
+            pass_kw={"spacing_m": spacing_m, "smooth_m": smooth_m, "reach_m": reach_m, "clearance_m": clearance_m,
+                     "standoff_max_m": standoff_max_m})
+        segments = segments + _fill_order(segments[-1][1][-1], fills, speed_mps)
+        if fills:
+            whole = build(segments)
+            fill_time = whole.duration_s - base.duration_s
+            fill_kg = kg_of(whole) - kg_of(base) if kg_of else float("nan")
+
     if sortie_max_s is None and sortie_max_kg is None:
         whole = build(segments)
         sorties = [Sortie(1, [n for n, *_ in segments], whole, kg_of(whole) if kg_of else float("nan"))]
@@ -243,15 +281,24 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
     if whole is not None:
         whole.gaps = gaps  # with the strips that could not be flown at all
     area = float(w.sum())
-    return SurveyPlan(whole, len(segments), len(offsets), swath, spacing, area, a, u,
-                      min(so.path.clearance_min_m for so in sorties), gaps, sorties)
+    return SurveyPlan(whole, len(segments) - len(fills), len(offsets), swath, spacing, area, a, u,
+                      min(so.path.clearance_min_m for so in sorties), gaps, sorties, fills, patches, fill_time, fill_kg,
+                      fill["cells"] if fill is not None else None, cov if fill is not None else None,
+                      base.duration_s if fill is not None else 0.0)
 
 
-def _fixed_heading(normal_T: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """``C_TR`` with z_R = −normal and x_R along ``a`` (projected across z_R), whichever way the strip runs."""
-    z = -unit_rows(normal_T)
-    x = unit_rows(a[None] - (z @ a)[:, None] * z)
-    return np.stack([x, np.cross(z, x), z], axis=2)
+def _fill_order(end_T: np.ndarray, fills, speed_mps: float) -> list:
+    """The fill-in passes as segments, each flown from its end nearer the previous segment's end."""
+    out = []
+    for f in fills:
+        p, tg = f.p_T, f.tangent_T
+        if np.linalg.norm(p[-1] - end_T) < np.linalg.norm(p[0] - end_T):
+            p, tg, C = p[::-1], -tg[::-1], f.C_TR[::-1]
+        else:
+            C = f.C_TR
+        out.append((f.name, p, tg, C, np.full(len(p), speed_mps)))
+        end_T = p[-1]
+    return out
 
 
 def _assemble(segments, speed_mps: float) -> LegPath:

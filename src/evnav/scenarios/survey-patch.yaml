@@ -2,7 +2,8 @@
 # (y_T = 0.03-1.03 m), z_T = 2.58-3.82 m, between two circumferential handrails (z = 2.5, 3.9), with
 # the first longitudinal handrail row (y = 0.105 m) along its edge, two circumferential seams with
 # their bolts and a longitudinal seam (15 deg) across it. Boustrophedon strips along z_T at 0.6 m and
-# 3 cm/s, 20 % overlap of the 98 mm swath, flown without yawing; the approach follows the handrail
+# 3 cm/s, 20 % overlap of the 98 mm swath, flown without yawing, then a fill-in pass along the handrail
+# row rolled 14 deg to look under its bar (docs/survey.md sec. 6); the approach follows the handrail
 # row from z = 1.3 m (the navigator settles on the rails before the featureless strips). In the
 # as-built surface (never in the shape model): a 150 x 50 mm missing panel 3 mm thick, a 12 mm
 # protrusion 4 mm high and about 33 seeded impact craters of 2-50 mm, 0.15-0.2 of their diameter
@@ -10,7 +11,7 @@
 name: survey-patch
 description: survey of a 1 m x 1.25 m hull patch with ~35 defects (craters 2-50 mm, a missing panel, a protrusion)
 seed: 1
-duration_s: 1100
+duration_s: 1220
 survey:
   region:
     box_min_T: [1.9, 0.03, 2.58]

@@ -12,6 +12,7 @@ them splits into sorties (:mod:`evnav.control.sorties`); ``plan.json`` lists the
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import time
 from dataclasses import dataclass
@@ -22,9 +23,11 @@ import numpy as np
 from evnav.atomic import make_temp_dir, nan_to_null, publish
 from evnav.config import ConfigError, ScenarioConfig
 from evnav.control.clearance import chord_clearance
+from evnav.control.fill import uncovered_patches
 from evnav.control.footprint import (
     CoveragePrediction,
     LaserFootprint,
+    add_coverage,
     cell_centres,
     covered_share,
     lit_points,
@@ -52,13 +55,19 @@ def survey_from_config(cfg: ScenarioConfig, model: ShapeModel, footprint: LaserF
     s, r = cfg.survey, cfg.survey.region
     faces = region_faces(model, r.box_min_T, r.box_max_T, r.normal_T, r.cone_deg)
     standoff_max = min(0.9, footprint.range_m[1])  # lifted no higher than the stripe still measures
+    fill = None
+    if s.fill:
+        cells = region_cells(model, faces, r.box_min_T, r.box_max_T, s.coverage_cell_mm * 1e-3)
+        fill = {"cells": cells, "min_points": s.coverage_min_points, "laser_rate_hz": cfg.laser.rate_hz,
+                "ray_step": s.coverage_ray_step, "min_area_m2": s.fill_gap_min_cm2 * 1e-4,
+                "roll_max_rad": math.radians(s.fill_roll_max_deg)}
     try:
         plan = plan_survey(model, faces, r.box_min_T, r.box_max_T, footprint, standoff_m=s.standoff_m,
                            speed_mps=s.speed_mps, overlap=s.overlap, clearance_m=clearance_m(cfg),
                            standoff_max_m=max(standoff_max, s.standoff_m), start_T=s.start_T,
                            strip_axis_T=s.strip_axis_T, up_T=s.up_T, smooth_m=s.smooth_m, reach_m=s.reach_m,
                            sortie_max_s=s.sortie_max_s, sortie_max_kg=sortie_budget_kg(cfg),
-                           kg_of=lambda path: propellant_kg(cfg, path), edge_margin_m=s.edge_margin_mm * 1e-3)
+                           kg_of=lambda path: propellant_kg(cfg, path), edge_margin_m=s.edge_margin_mm * 1e-3, fill=fill)
     except SurveyError as e:
         where = f"survey.{e.field}"
         if e.field == "region":
@@ -126,9 +135,18 @@ def plan_scenario(cfg: ScenarioConfig, model: ShapeModel, path, footprint: Laser
     coverage = None
     if survey is not None:
         s, r = cfg.survey, cfg.survey.region
-        cells = region_cells(model, region_faces(model, r.box_min_T, r.box_max_T, r.normal_T, r.cone_deg),
-                             r.box_min_T, r.box_max_T, s.coverage_cell_mm * 1e-3)
-        coverage = _coverage(model, paths, footprint, cells, cfg)
+        cells = survey.cells if survey.cells is not None else region_cells(
+            model, region_faces(model, r.box_min_T, r.box_max_T, r.normal_T, r.cone_deg), r.box_min_T, r.box_max_T,
+            s.coverage_cell_mm * 1e-3)
+        coverage = _coverage(model, paths, footprint, cells, cfg, survey)
+        holes = uncovered_patches(cells, coverage.counts >= s.coverage_min_points, s.fill_gap_min_cm2 * 1e-4)
+        out["coverage_gaps"] = [{"centre_T": [round(float(x), 4) for x in h.centre_T],
+                                 "area_cm2": round(h.area_m2 * 1e4, 2)} for h in holes]
+        out["coverage_gaps_n"] = len(holes)
+        out["fill"] = {"enabled": s.fill, "passes": [f.as_dict() for f in survey.fills],
+                       "time_s": survey.fill_time_s, "propellant_kg": survey.fill_kg,
+                       "patches_before": [{"centre_T": [round(float(x), 4) for x in h.centre_T],
+                                           "area_cm2": round(h.area_m2 * 1e4, 2)} for h in survey.patches]}
         out.update({"strips": survey.strips, "strips_planned": survey.strips_planned, "swath_m": survey.swath_m,
                     "strip_spacing_m": survey.spacing_m, "region_area_m2": float(cells.area_m2.sum()),
                     "expected_coverage_pct": 100.0 * coverage.share, "strip_axis_T": survey.strip_axis_T.tolist(),
@@ -149,9 +167,17 @@ def plan_scenario(cfg: ScenarioConfig, model: ShapeModel, path, footprint: Laser
     return Plan(path, survey, coverage, out)
 
 
-def _coverage(model, paths, footprint, cells, cfg) -> CoveragePrediction:
-    """The predicted coverage of flying every one of ``paths`` (the points of all, counted together)."""
+def _coverage(model, paths, footprint, cells, cfg, survey=None) -> CoveragePrediction:
+    """The predicted coverage of flying every one of ``paths`` (the points of all, counted together); a
+    survey's path whose strips the planner predicted (``survey.base_coverage``) adds the rest's."""
     s = cfg.survey
+    base = survey.base_coverage if survey is not None else None
+    # the strips were predicted by the planner: only the rest (the fill-in passes and their pivots)
+    if len(paths) == 1 and base is not None and len(survey.sorties) == 1 and survey.path is paths[0]:
+        rest = predict_coverage(model, paths[0], footprint, cells, min_points=s.coverage_min_points,
+                                laser_rate_hz=cfg.laser.rate_hz, ray_step=s.coverage_ray_step,
+                                t_from_s=survey.base_duration_s)
+        return add_coverage(base, rest)
     each = [predict_coverage(model, p, footprint, cells, min_points=s.coverage_min_points,
                              laser_rate_hz=cfg.laser.rate_hz, ray_step=s.coverage_ray_step) for p in paths]
     if len(each) == 1:
