@@ -22,6 +22,7 @@ from evnav.sensors.laser import LaserRig
 from evnav.sim.build import laser_footprint, sensor_mount
 
 BAR_W_M, BAR_H_M = 0.025, 0.1  # the station's handrail: 25 mm square, its underside 0.1 m off the skin
+BAR_Y_M = 0.0025  # the bar's middle on a 5 mm cell's centre: that column of cells lies wholly in the band
 BOX = ([-0.01, -0.16, -0.3], [0.01, 0.16, 0.3])  # the plate's top between |y| 0.16 m and |z| 0.3 m
 RATE_HZ, MIN_POINTS, RAY_STEP = 30.0, 20, 8
 
@@ -38,7 +39,7 @@ def bar_plate():
     plate = trimesh.creation.box((0.04, 2.0, 2.0))
     plate.apply_translation([-0.02, 0.0, 0.0])
     bar = trimesh.creation.box((BAR_W_M, BAR_W_M, 1.2))
-    bar.apply_translation([BAR_H_M + 0.5 * BAR_W_M, 0.0, 0.0])
+    bar.apply_translation([BAR_H_M + 0.5 * BAR_W_M, BAR_Y_M, 0.0])
     mesh = trimesh.util.concatenate([plate, bar])
     return ShapeModel(mesh.vertices, mesh.faces, "bar-plate"), mesh
 
@@ -64,7 +65,7 @@ def _under_bar(cells, half_m):
     from evnav.control.footprint import cell_centres
 
     c = cell_centres(cells.codes, cells.cell_m)
-    return (np.abs(c[:, 1]) < half_m) & (np.abs(c[:, 2]) < 0.29)
+    return (np.abs(c[:, 1] - BAR_Y_M) < half_m) & (np.abs(c[:, 2]) < 0.29)
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +78,7 @@ def test_the_strips_leave_the_band_under_the_bar_and_the_fill_covers_it(plans, f
     (p0, cells, c0), (p1, _, c1) = plans
     hidden = BAR_W_M / 2 - BAR_H_M * math.tan(footprint.half_angle_rad)  # 4.35 mm for the paper's rig
     band = _under_bar(cells, hidden - 0.5 * cells.cell_m)  # cells wholly inside the band
-    assert band.sum() > 50
+    assert band.sum() > 100  # one column of 5 mm cells along the 0.58 m
     ok0, ok1 = c0.counts >= MIN_POINTS, c1.counts >= MIN_POINTS
     assert ok0[band].mean() < 0.05  # the strips see (almost) nothing of the band
     assert ok1[band].mean() > 0.95  # the rolled pass sees under the bar
@@ -95,7 +96,7 @@ def test_the_roll_reaches_under_the_bar(plans):
     assert abs(f.roll_deg) > math.degrees(math.atan(BAR_W_M / (2 * BAR_H_M)))
     assert abs(f.roll_deg) <= 16.0 + 1e-9
     y = f.p_T[:, 1]
-    assert np.all(np.sign(y) == f.side) and np.all(np.abs(y) > 0.05)  # beside the bar, on its side
+    assert np.all(np.sign(y - BAR_Y_M) == f.side) and np.all(np.abs(y - BAR_Y_M) > 0.05)  # beside the bar, on its side
 
 
 def test_the_fill_pass_keeps_the_clearance(plans, bar_plate):
@@ -109,7 +110,9 @@ def test_the_fill_pass_keeps_the_clearance(plans, bar_plate):
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
     p = np.column_stack([np.interp(np.arange(0.0, arc[-1], 0.01), arc, p[:, k]) for k in range(3)])
     assert len(p) > 50
-    _, d, _ = trimesh.proximity.closest_point(mesh, p)  # exact point-triangle distances, trimesh's own
+    tri = mesh.triangles  # exact point-triangle distances by trimesh, every triangle (a second implementation)
+    d = np.array([np.linalg.norm(trimesh.triangles.closest_point(tri, np.repeat(q[None], len(tri), 0)) - q,
+                                 axis=1).min() for q in p])
     assert d.min() >= REQUIRED_M - 1e-5
     assert d.min() >= p1.clearance_m - 1e-4  # the planner's own check (5 mm, Open3D) saw no closer point
 
