@@ -178,7 +178,10 @@ def plan(
     if "strips" in s:
         rows += [("strips / swath / spacing [mm]", f"{s['strips']} / {s['swath_m'] * 1e3:.0f} / "
                                                    f"{s['strip_spacing_m'] * 1e3:.0f}"),
-                 ("region [m2] / expected coverage [%]", f"{s['region_area_m2']:.3f} / {s['expected_coverage_pct']:.2f}")]
+                 ("region [m2] / expected coverage [%]", f"{s['region_area_m2']:.3f} / {s['expected_coverage_pct']:.2f}"),
+                 ("coverage gaps >= 10 cm2", str(s["coverage_gaps_n"])),
+                 ("fill-in passes / time [s] / propellant [g]",
+                  f"{len(s['fill']['passes'])} / {s['fill']['time_s']:.0f} / {s['fill']['propellant_kg'] * 1e3:.1f}")]
     for so in s.get("sorties", []) if s.get("sorties_n", 1) > 1 else []:
         strips = so["strips"]
         rows.append((f"sortie {so['sortie']}: time [s] / propellant [g] / strips",
