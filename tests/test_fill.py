@@ -74,6 +74,7 @@ def plans(bar_plate, footprint):
     return _plan(model, footprint, False), _plan(model, footprint, True)
 
 
+@pytest.mark.slow
 def test_the_strips_leave_the_band_under_the_bar_and_the_fill_covers_it(plans, footprint):
     (p0, cells, c0), (p1, _, c1) = plans
     hidden = BAR_W_M / 2 - BAR_H_M * math.tan(footprint.half_angle_rad)  # 4.35 mm for the paper's rig
@@ -89,6 +90,7 @@ def test_the_strips_leave_the_band_under_the_bar_and_the_fill_covers_it(plans, f
     assert p1.fill_kg > 0.0 and p1.fill_kg == pytest.approx(_kg(p1.path) - _kg(p0.path), rel=1e-9)
 
 
+@pytest.mark.slow
 def test_the_roll_reaches_under_the_bar(plans):
     (_, _, _), (p1, _, _) = plans
     f = p1.fills[0]
@@ -99,6 +101,7 @@ def test_the_roll_reaches_under_the_bar(plans):
     assert np.all(np.sign(y - BAR_Y_M) == f.side) and np.all(np.abs(y - BAR_Y_M) > 0.05)  # beside the bar, on its side
 
 
+@pytest.mark.slow
 def test_the_fill_pass_keeps_the_clearance(plans, bar_plate):
     _, mesh = bar_plate
     (_, _, _), (p1, _, _) = plans
