@@ -142,7 +142,7 @@ def main() -> None:
           "sigma_ref", res.summary["reference_sigma_mm"], "sigma_pt", res.summary["point_sigma_mm"])
     with np.load(a.folder / "poses.npz") as z:
         poses = {k: z[k] for k in z.files}
-    x_true = true_points(res.points.pts_T, res.points.t, poses)
+    x_true = true_points(pts.pts_T, pts.t, poses)  # the points as placed (the product's corrections keep their order)
     r = res.detail["residual_m"]
     tested = np.isfinite(r)
     labels = strip_labels(res.points.t, starts) if starts else np.zeros(res.points.n, int)

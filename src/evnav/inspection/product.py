@@ -18,6 +18,7 @@ from evnav.geometry.region import region_faces
 from evnav.geometry.shape import ShapeModel
 from evnav.inspection.cells import SAMPLES_PER_CELL, CellGrid, cell_grid, pack, sample_faces, voxel_keys
 from evnav.inspection.detect import CREASE_DEG, Detection, detect, merge, near, plane_reference, smooth_cells, step_cells
+from evnav.inspection.near import NearWindow, register_near_features
 from evnav.inspection.placement import PlacedPoints, ProfilePlacer
 from evnav.inspection.strips import StripCorrection, register_strips, step_rms, strip_labels
 from evnav.inspection.surface_map import CellMap, Gap, cell_map, gaps, good_points, point_cells
@@ -64,6 +65,11 @@ class InspectionParams:
     detect_per_strip: bool = True
     features_all_faces: bool = True
     strip_merge_m: float = 0.015
+    near_register: bool = False
+    near_window_s: float = 4.0
+    near_clear_m: float = 0.005
+    near_max_shift_m: float = 0.015
+    near_min_edge_m: float = 0.02
 
 
 @dataclass
@@ -79,6 +85,7 @@ class InspectionResult:
     points: PlacedPoints
     summary: dict = field(default_factory=dict)
     strips: list[StripCorrection] = field(default_factory=list)
+    near_windows: list[NearWindow] = field(default_factory=list)
     # per point: residual_m, s_ref_pt_m (NaN: untested), idx, good, sure; per cell: smooth (diagnostics)
     detail: dict = field(default_factory=dict)
 
@@ -139,8 +146,24 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
     good = good_points(pts, p.max_incidence_deg, p.range_m)
     feats = context_features(model, grid, p) if p.features_all_faces else None
     smooth = smooth_cells(grid, p.feature_clear_m, features_T=feats)
-    if p.step_clear_m > 0:  # the model's own steps, moved by the pose error, are not damage
-        smooth &= ~near(grid, step_cells(grid, p.step_min_m), p.step_clear_m)
+    steps = step_cells(grid, p.step_min_m) if p.step_clear_m > 0 else None
+    if steps is not None:  # the model's own steps, moved by the pose error, are not damage
+        smooth &= ~near(grid, steps, p.step_clear_m)
+    labels = None
+    if strip_starts_s is not None and len(strip_starts_s) > 1:
+        labels = strip_labels(pts.t, strip_starts_s)
+    near_ok = reg_pt = None
+    windows: list[NearWindow] = []
+    if p.near_register and pts.n:  # the points near the features registered to them (near.py)
+        near_pt = (idx < 0) | ~smooth[np.maximum(idx, 0)]
+        pts, reg_pt, windows = register_near_features(
+            model, pts, good, np.zeros(pts.n, np.int64) if labels is None else labels, near_pt,
+            window_s=p.near_window_s, max_shift_m=p.near_max_shift_m, min_edge_m=p.near_min_edge_m)
+        idx = point_cells(grid, pts)
+        # where registered, the mask need only cover what the registration leaves along the surface
+        near_ok = smooth_cells(grid, p.near_clear_m, features_T=feats)
+        if steps is not None:
+            near_ok &= ~near(grid, steps, min(p.near_clear_m, p.step_clear_m))
     strips: list[StripCorrection] = []
     if p.register_strips and strip_starts_s is not None and len(strip_starts_s) > 1 and pts.n:
         pts, strips = register_strips(grid, pts, idx, good, strip_labels(pts.t, strip_starts_s), smooth,
@@ -150,10 +173,8 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
     cm = cell_map(grid, pts, idx, good, p.min_density_per_mm2)
     # damage is sought with the points placed well enough along the normal (not a converging start)
     sure = good & (pts.sigma_n <= p.max_pose_sigma_m)
-    labels = None
-    if p.detect_per_strip and strip_starts_s is not None and len(strip_starts_s) > 1:
-        labels = strip_labels(pts.t, strip_starts_s)
-    found, info = find_damage(grid, pts, idx, sure, smooth, p, labels)
+    found, info = find_damage(grid, pts, idx, sure, smooth, p, labels if p.detect_per_strip else None,
+                              near_ok, reg_pt)
     # as-built: a local plane of the cell means over asbuilt_radius (a low-pass without the bias a
     # plain mean has at a swath's edge on a sloping field), the damaged cells left out
     w = (np.isfinite(cm.mean_dev) & (cm.good >= 5)).astype(float)
@@ -172,8 +193,10 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
         "profiles_unplaced": profiles_unplaced,
         "reference_sigma_mm": info["sigma_ref_m"] * 1e3,
         "point_sigma_mm": info.get("sigma_point_m", float("nan")) * 1e3,
-        "tested_area_m2": float(grid.area_m2[smooth].sum()),
+        "tested_area_m2": float(grid.area_m2[info.pop("tested_cells")].sum()),
     }
+    if p.near_register:
+        summary.update(near_windows_n=len(windows), near_registered_n=int(sum(w.observed > 0 for w in windows)))
     if strips:
         summary.update(strips_n=len(strips), strips_registered_n=int(sum(c.overlap_cells > 0 and c.offset_mm != 0.0
                                                                          for c in strips)),
@@ -182,7 +205,7 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
     if keep_detail:  # two floats a point more (200 MB on a survey's 12 million points): diagnostics only
         detail = {k: info[k] for k in ("residual_m", "s_ref_pt_m")}
         detail.update(idx=idx, good=good, sure=sure, smooth=smooth)
-    return InspectionResult(grid, cm, asb, holes, found, pts, summary, strips, detail)
+    return InspectionResult(grid, cm, asb, holes, found, pts, summary, strips, windows, detail)
 
 
 def context_features(model: ShapeModel, grid: CellGrid, p: InspectionParams) -> np.ndarray:
@@ -199,24 +222,40 @@ def context_features(model: ShapeModel, grid: CellGrid, p: InspectionParams) -> 
 
 
 def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.ndarray, smooth: np.ndarray,
-                p: InspectionParams, labels: np.ndarray | None = None) -> tuple[list[Detection], dict]:
+                p: InspectionParams, labels: np.ndarray | None = None, near_ok: np.ndarray | None = None,
+                registered: np.ndarray | None = None) -> tuple[list[Detection], dict]:
     """Detections and :func:`detect`'s map-level numbers over the points ``sure``; with ``labels`` (each
     point's strip) each strip is tested against its own reference (its own pose error: the step between
     strips, which the registration leaves at 0.2-0.3 mm, never enters a plane or a bin) and the strips'
-    detections are merged where their footprints overlap (:func:`evnav.inspection.detect.merge`)."""
+    detections are merged where their footprints overlap (:func:`evnav.inspection.detect.merge`). With
+    ``near_ok`` (cells clear of the features by the registered mask) and ``registered`` (per point: placed
+    relative to the features, :mod:`evnav.inspection.near`), a group's cells of ``near_ok`` whose points of
+    it are all registered are tested too; ``info["tested_cells"]`` the cells any group tested."""
+    def tested(m: np.ndarray) -> np.ndarray:  # the cells the points m are tested in
+        if near_ok is None:
+            return smooth
+        sel = m & (idx >= 0)
+        n_all = np.bincount(idx[sel], minlength=grid.n)
+        n_reg = np.bincount(idx[sel & registered], minlength=grid.n)
+        return smooth | (near_ok & (n_all > 0) & (n_reg == n_all))
+
     def detect_over(m: np.ndarray) -> tuple[list[Detection], dict]:  # the points m against their own reference
         cs = cell_map(grid, pts, idx, m, p.min_density_per_mm2)
-        return detect(grid, pts, idx, m, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
-                      bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=smooth)
+        sm = tested(m)
+        f, inf = detect(grid, pts, idx, m, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
+                        bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=sm)
+        inf["tested_cells"] = sm
+        return f, inf
 
     if labels is None:  # one reference over all the points
         return detect_over(sure)
     groups = [sure & (labels == k) for k in np.unique(labels)]
     found, info = [], {"damaged_mask": np.zeros(grid.n, bool), "residual_m": np.full(pts.n, np.nan),
-                       "s_ref_pt_m": np.full(pts.n, np.nan)}
+                       "s_ref_pt_m": np.full(pts.n, np.nan), "tested_cells": smooth.copy()}
     s_ref, s_pt, w = [], [], []
     for m in groups:
         f, inf = detect_over(m)
+        info["tested_cells"] |= inf["tested_cells"]
         found.append(f)
         info["damaged_mask"] |= inf["damaged_mask"]
         t = np.isfinite(inf["residual_m"])
