@@ -18,15 +18,23 @@ closest points and normals, axes ``e1, e2``):
    compared: ``C(s) = sum_p m(p) (M(p) - H(p + s))^2`` for every shift ``s`` of whole pixels within
    ``max_shift_m`` (two correlations by FFT), the best refined per axis to the centre of a flat bottom
    (the empty rows between profiles 1 mm apart) or a parabola's vertex;
-4. observability: the 2x2 curvature ``K`` of ``C`` at the best shift (differences of two pixels).
-   A straight edge of height ``h`` and length ``L`` gives ``L h^2`` per pixel of shift across it, nothing
-   along it; only the eigen-directions of ``K`` with eigenvalue at least ``min_edge_m`` x (1 mm)^2 per
-   pixel (the equivalent of that much 1 mm edge) are corrected, the others keep the navigator's pose. A
-   best shift on the search's border (no minimum inside) corrects nothing.
+4. observability: the eigen-directions of the cost's 2x2 curvature at the best shift (differences of two
+   pixels) and, along each, the cost's rise per pixel of shift: a straight edge of height ``h`` and length
+   ``L`` adds ``L h^2 |t|`` for a shift ``t`` across it and nothing along it, so the rise is counted as
+   that much edge of a 1 mm step. A direction is corrected when the smaller one-sided rise two pixels out
+   is at least ``min_edge_m`` (a minimum, not the edge of a plateau where the features are out of the
+   points' reach); the others keep the navigator's pose. A best shift on the search's border, or one that
+   leaves more than ``max_rms_m`` RMS between the images (a false lock: a feature's height left),
+   places nothing. A window is *placed* when the images, the points put where the correction puts them,
+   differ by at most ``max_rms_m`` RMS; its points may be tested closer to the features, except those
+   within a millimetre of a pixel that still differs by more than ``max_dev_m`` (a feature's height read
+   where the model has none, or none where it has one: a seam strip is 3 mm proud, a bolt 6 mm; a crater
+   of 3-12 mm is 0.5-2.4 mm deep). A direction neither corrected nor seen (a plateau: the features out of
+   the points' reach) then needs no correction: at every shift it allows, the points see no feature.
 
 The correction moves the window's points along the surface (``pts += s_T``); those near a feature get
 their closest model point again (exact), the others move their closest point with them (a tangential
-shift on a smooth surface leaves the deviation). Returns the points, a per-point flag (registered) and
+shift on a smooth surface leaves the deviation). Returns the points, a per-point flag (placed) and
 one :class:`NearWindow` a window.
 """
 
@@ -48,7 +56,8 @@ SLOPE_MIN = 0.2  # |grad H| above this in a pixel: the model turns there (a wall
 class NearWindow:
     """One window's registration: strip, start time [s], points, feature pixels compared, the shift found
     along ``e1, e2`` [mm], the shift applied in T [mm] (only its observed directions), the observed
-    directions' count (0-2) and the smaller eigenvalue of the curvature [equivalent mm of 1 mm edge]."""
+    directions' count (0-2), the smaller of the two directions' rises [mm of 1 mm edge], the RMS
+    of ``M - H`` at the shift applied [mm] and whether the window is placed (module docstring)."""
 
     strip: int
     t0_s: float
@@ -58,6 +67,8 @@ class NearWindow:
     applied_T_mm: tuple
     observed: int
     edge_min_mm: float
+    rms_mm: float = float("nan")
+    placed: bool = False
 
 
 def _basis(n0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -78,11 +89,11 @@ def model_heights(model: ShapeModel, o: np.ndarray, n0: np.ndarray, e1: np.ndarr
     return h.reshape(U.shape)
 
 
-def _run_centre(c: np.ndarray, i: int) -> float:
-    """The centre of the run of values equal to ``c[i]`` (the minimum) about ``i`` (a flat bottom: rows of
-    pixels the profiles, 1 mm apart, leave empty do not tell the shifts between them apart), else a parabola's
-    vertex through ``c[i-1:i+2]`` [pixels]."""
-    tol = 1e-9 * max(abs(c[i]), 1e-30) + 1e-24
+def _run_centre(c: np.ndarray, i: int, tol: float) -> float:
+    """The centre of the run of values within ``tol`` of the minimum ``c[i]`` (a flat bottom: the rows of
+    pixels left empty between profiles 1 mm apart do not tell the shifts between them apart), else a
+    parabola's vertex through ``c[i-1:i+2]`` [pixels] (a long run, a plateau, is judged by
+    :func:`directions`)."""
     lo = i
     while lo > 0 and c[lo - 1] <= c[i] + tol:
         lo -= 1
@@ -95,31 +106,46 @@ def _run_centre(c: np.ndarray, i: int) -> float:
     return i + (0.5 * (c[i - 1] - c[i + 1]) / d2 if d2 > 0 else 0.0)
 
 
-def best_shift(M: np.ndarray, m: np.ndarray, H: np.ndarray, S: int) -> tuple[np.ndarray, np.ndarray, bool]:
+def best_shift(M: np.ndarray, m: np.ndarray, H: np.ndarray, S: int) -> tuple[np.ndarray, np.ndarray | None]:
     """The shift ``s`` [pixels] of the model image ``H`` (``M``'s shape plus ``S`` pixels a side) that
-    minimises ``C(s) = sum m (M - H(. + s))^2``, sub-pixel; the 2x2 curvature of ``C`` there [per pixel^2,
-    from differences of two pixels]; and whether the minimum lies inside the search (two pixels off its border)."""
+    minimises ``C(s) = sum m (M - H(. + s))^2``, sub-pixel, and the cost ``C`` over every whole-pixel shift
+    (index ``s + S``); ``C`` None where the minimum lies within two pixels of the search's border."""
     flip = (slice(None, None, -1), slice(None, None, -1))
     # sum_p m(p) X(p + s) for every s in [-S, S]^2: a 'valid' correlation
     corr = [fftconvolve(X, K[flip], mode="valid") for X, K in ((H, m * M), (H * H, m))]
     C = float(np.sum(m * M * M)) - 2.0 * corr[0] + corr[1]
     i, j = np.unravel_index(int(np.argmin(C)), C.shape)
-    inside = 1 < i < C.shape[0] - 2 and 1 < j < C.shape[1] - 2
-    s = np.array([i - S, j - S], float)
-    if not inside:
-        return s, np.zeros((2, 2)), False
-    c0 = C[i, j]
-    dii = (C[i + 2, j] + C[i - 2, j] - 2 * c0) / 4.0
-    djj = (C[i, j + 2] + C[i, j - 2] - 2 * c0) / 4.0
+    if not (1 < i < C.shape[0] - 2 and 1 < j < C.shape[1] - 2):
+        return np.array([i - S, j - S], float), None
+    tol = 1e-7 * float(C.max() - C[i, j]) + 1e-30  # the FFT's round-off on equal sums
+    return np.array([_run_centre(C[:, j], i, tol), _run_centre(C[i, :], j, tol)]) - S, C
+
+
+def directions(C: np.ndarray, s: np.ndarray, S: int, pixel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The eigen-directions ``V`` (columns) of the cost's curvature at ``s`` and, along each, the smaller of
+    the cost's two one-sided rises two pixels out, per pixel of shift, as edge length [m] of a 1 mm step (a
+    shift of ``t`` pixels across an edge of height ``h`` and length ``L`` pixels adds ``L h^2 |t|``): a
+    direction is observed when it is large (a minimum, not the edge of a plateau)."""
+    from scipy.ndimage import map_coordinates
+
+    def at(q):  # C at a fractional shift q (2,) [pixels], bilinear, clipped to the search
+        return float(map_coordinates(C, np.clip(q + S, 0, np.array(C.shape) - 1)[:, None], order=1, mode="nearest")[0])
+
+    c0 = at(s)
+    i, j = np.clip(np.round(s + S).astype(int), 2, np.array(C.shape) - 3)
+    dii = (C[i + 2, j] + C[i - 2, j] - 2 * C[i, j]) / 4.0
+    djj = (C[i, j + 2] + C[i, j - 2] - 2 * C[i, j]) / 4.0
     dij = (C[i + 2, j + 2] - C[i + 2, j - 2] - C[i - 2, j + 2] + C[i - 2, j - 2]) / 16.0
-    s = np.array([_run_centre(C[:, j], i), _run_centre(C[i, :], j)]) - S
-    return s, 0.5 * np.array([[dii, dij], [dij, djj]]), True
+    V = np.linalg.eigh(np.array([[dii, dij], [dij, djj]]))[1]
+    near = np.array([min(at(s + 2.0 * V[:, k]), at(s - 2.0 * V[:, k])) - c0 for k in range(2)])
+    return V, near * pixel_m / 1e-6 / 2.0
 
 
 def register_near_features(model: ShapeModel, pts: PlacedPoints, use: np.ndarray, labels: np.ndarray,
                            near_pt: np.ndarray, *, window_s: float = 4.0, pixel_m: float = 5e-4,
-                           max_shift_m: float = 0.015, reach_m: float = 0.01, clip_m: float = 0.01,
-                           min_edge_m: float = 0.02, min_pixels: int = 100
+                           max_shift_m: float = 0.025, reach_m: float = 0.01, clip_m: float = 0.01,
+                           min_edge_m: float = 0.02, max_rms_m: float = 5e-4, max_dev_m: float = 0.0025,
+                           min_pixels: int = 100
                            ) -> tuple[PlacedPoints, np.ndarray, list[NearWindow]]:
     """The points with each strip's windows registered to the model's features (module docstring), a per
     point flag (its window corrected in at least one direction) and the windows. ``use`` the points the
@@ -180,18 +206,28 @@ def register_near_features(model: ShapeModel, pts: PlacedPoints, use: np.ndarray
                 continue
             Mc = np.clip(Mm - off - base, -clip_m, clip_m)
             Hcl = np.clip(H - base, -clip_m, clip_m)
-            s, K, inside = best_shift(Mc * m, m, Hcl, S)
-            lam, vec = np.linalg.eigh(K) if inside else (np.zeros(2), np.eye(2))
-            # one pixel of shift across an edge of 1 mm height costs 1 mm^2 per pixel of edge length
-            edge_mm = lam / 1e-6 * pixel_m * 1e3
-            ok = edge_mm >= min_edge_m * 1e3
-            s_obs = vec[:, ok] @ (vec[:, ok].T @ s) if inside else np.zeros(2)
+            s, C = best_shift(Mc * m, m, Hcl, S)
+            if C is not None:
+                vec, near_e = directions(C, s, S, pixel_m)
+            else:
+                vec, near_e = np.eye(2), np.zeros(2)
+            ok = near_e >= min_edge_m
+            s_obs = vec[:, ok] @ (vec[:, ok].T @ s)
+            # the images compared where the points are put: the residual's RMS (a false lock leaves a
+            # feature's height) and each pixel that still reads a feature's height
+            si = np.round(s_obs).astype(int) + S
+            E = Mc - Hcl[si[0]:si[0] + shape[0], si[1]:si[1] + shape[1]]
+            rms = float(np.sqrt(np.sum(m * E**2) / m.sum()))
+            placed = C is not None and rms <= max_rms_m
+            bad = distance_transform_edt(~((m > 0) & (np.abs(E) > max_dev_m))) <= 2.0
             # the points sit at M(p); the model's feature at H(p + s): the points move by +s
             dT = (s_obs[0] * e1 + s_obs[1] * e2) * pixel_m
             out.append(NearWindow(int(k), float(t0), int(w.size), int(m.sum()), tuple(np.round(s * pixel_m * 1e3, 3)),
-                                  tuple(np.round(dT * 1e3, 3)), int(ok.sum()) if inside else 0,
-                                  float(edge_mm.min()) if inside else 0.0))
-            if not ok.any() or not inside:
+                                  tuple(np.round(dT * 1e3, 3)), int(ok.sum()), float(near_e.min()) * 1e3, rms * 1e3,
+                                  placed))
+            if placed:
+                done[fit] = ~bad[iu, iv]
+            if not ok.any():
                 continue
             pts_T[w] += dT
             q = w[near_pt[w]]
@@ -201,5 +237,4 @@ def register_near_features(model: ShapeModel, pts: PlacedPoints, use: np.ndarray
                 c, nq = model.closest(pts_T[q])[:2]
                 cp_T[q], nrm[q] = c, nq
                 dev[q] = np.einsum("ij,ij->i", pts_T[q] - c, nq)
-            done[w] = True
     return replace(pts, pts_T=pts_T, cp_T=cp_T, normal_T=nrm, dev=dev), done, out

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from evnav.geometry.region import region_faces
 from evnav.geometry.shape import ShapeModel
@@ -68,7 +69,7 @@ class InspectionParams:
     near_register: bool = False
     near_window_s: float = 4.0
     near_clear_m: float = 0.005
-    near_max_shift_m: float = 0.015
+    near_max_shift_m: float = 0.025
     near_min_edge_m: float = 0.02
 
 
@@ -161,7 +162,7 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
             window_s=p.near_window_s, max_shift_m=p.near_max_shift_m, min_edge_m=p.near_min_edge_m)
         idx = point_cells(grid, pts)
         # where registered, the mask need only cover what the registration leaves along the surface
-        near_ok = smooth_cells(grid, p.near_clear_m, features_T=feats)
+        near_ok = smooth_cells(grid, p.near_clear_m, features_T=feats) & ~raised_cells(grid)
         if steps is not None:
             near_ok &= ~near(grid, steps, min(p.near_clear_m, p.step_clear_m))
     strips: list[StripCorrection] = []
@@ -219,6 +220,25 @@ def context_features(model: ShapeModel, grid: CellGrid, p: InspectionParams) -> 
     lo, hi = grid.centre_T.min(axis=0) - pad, grid.centre_T.max(axis=0) + pad
     ctx = cell_grid(model, region_faces(model, lo, hi), grid.size_m, box_T=(lo, hi))
     return ctx.centre_T[ctx.crease_deg > CREASE_DEG]
+
+
+def raised_cells(grid: CellGrid, reach_m: float = 0.03, height_m: float = 0.005) -> np.ndarray:
+    """Cells standing on a feature: the median of their neighbours within ``reach_m`` [m] lies more than
+    ``height_m`` [m] below their tangent plane (a handrail's top 0.1 m over the skin, a bolt's head). Their
+    deviation differs from the skin's around them by the pose's tilt times that height (0.3 deg x 0.1 m =
+    0.5 mm), so a reference over both is wrong there: they stay masked whatever the registration."""
+    if grid.n == 0:
+        return np.zeros(0, bool)
+    tree = cKDTree(grid.centre_T)
+    sm = tree.sparse_distance_matrix(tree, reach_m, output_type="ndarray")
+    i, j = sm["i"], sm["j"]
+    h = np.einsum("ij,ij->i", grid.centre_T[j] - grid.centre_T[i], grid.normal_T[i])
+    order = np.lexsort((h, i))
+    i, h = i[order], h[order]
+    start = np.searchsorted(i, np.arange(grid.n))
+    cnt = np.bincount(i, minlength=grid.n)
+    med = np.where(cnt > 0, h[np.minimum(start + cnt // 2, len(h) - 1)], 0.0)
+    return med < -height_m
 
 
 def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.ndarray, smooth: np.ndarray,
