@@ -623,6 +623,29 @@ class InspectionConfig(_Model):
         description="the model's edges and small features are found over every face near the region, not only "
                     "the region's own (whose cone leaves out a handrail's walls, a bolt's sides: docs/inspection.md sec. 5)",
     )
+    near_register: StrictBool = Field(
+        False,
+        description="register each strip's points to the model's features along the surface, in windows, and test "
+                    "the placed ones closer to the features (near_clear_mm instead of feature_clear_mm: "
+                    "docs/inspection.md sec. 8)",
+    )
+    near_clear_mm: Float = Field(
+        5.0, ge=0.0, le=500.0,
+        description="with near_register, the placed points are tested this far from the model's features and steps [mm]",
+    )
+    near_window_s: Float = Field(
+        4.0, gt=0.0, le=1000.0, json_schema_extra=EXPERT,
+        description="with near_register, a strip's points are registered in windows of this much of its time [s]",
+    )
+    near_max_shift_mm: Float = Field(
+        25.0, gt=0.0, le=200.0, json_schema_extra=EXPERT,
+        description="with near_register, the largest along-surface shift searched (the pose's 3-sigma) [mm]",
+    )
+    near_min_edge_mm: Float = Field(
+        20.0, gt=0.0, le=10000.0, json_schema_extra=EXPERT,
+        description="with near_register, a direction is corrected when a shift along it costs at least this much "
+                    "edge of a 1 mm step [mm]",
+    )
 
     @model_validator(mode="after")
     def _range(self):

@@ -46,7 +46,9 @@ def inspection_params(cfg, rig_range_m: tuple[float, float]) -> InspectionParams
         strip_sigma_tilt_rad=float(np.radians(cfg.strip_sigma_tilt_deg)),
         step_min_m=cfg.step_min_mm * 1e-3, step_clear_m=cfg.step_clear_mm * 1e-3,
         detect_per_strip=cfg.detect_per_strip, features_all_faces=cfg.features_all_faces,
-        strip_merge_m=cfg.strip_merge_mm * 1e-3,
+        strip_merge_m=cfg.strip_merge_mm * 1e-3, near_register=cfg.near_register,
+        near_window_s=cfg.near_window_s, near_clear_m=cfg.near_clear_mm * 1e-3,
+        near_max_shift_m=cfg.near_max_shift_mm * 1e-3, near_min_edge_m=cfg.near_min_edge_mm * 1e-3,
     )
     return params
 
