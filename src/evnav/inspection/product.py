@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from evnav.geometry.region import region_faces
 from evnav.geometry.shape import ShapeModel
@@ -162,7 +161,7 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
             window_s=p.near_window_s, max_shift_m=p.near_max_shift_m, min_edge_m=p.near_min_edge_m)
         idx = point_cells(grid, pts)
         # where registered, the mask need only cover what the registration leaves along the surface
-        near_ok = smooth_cells(grid, p.near_clear_m, features_T=feats) & ~raised_cells(grid)
+        near_ok = smooth_cells(grid, p.near_clear_m, features_T=feats) & ~raised_cells(model, grid)
         if steps is not None:
             near_ok &= ~near(grid, steps, min(p.near_clear_m, p.step_clear_m))
     strips: list[StripCorrection] = []
@@ -222,23 +221,18 @@ def context_features(model: ShapeModel, grid: CellGrid, p: InspectionParams) -> 
     return ctx.centre_T[ctx.crease_deg > CREASE_DEG]
 
 
-def raised_cells(grid: CellGrid, reach_m: float = 0.03, height_m: float = 0.005) -> np.ndarray:
-    """Cells standing on a feature: the median of their neighbours within ``reach_m`` [m] lies more than
-    ``height_m`` [m] below their tangent plane (a handrail's top 0.1 m over the skin, a bolt's head). Their
-    deviation differs from the skin's around them by the pose's tilt times that height (0.3 deg x 0.1 m =
-    0.5 mm), so a reference over both is wrong there: they stay masked whatever the registration."""
+def raised_cells(model: ShapeModel, grid: CellGrid, height_m: float = 0.005, depth_m: float = 0.15) -> np.ndarray:
+    """Cells standing on a feature: a ray from the cell's centre into the model along its normal meets
+    another face between ``height_m`` and ``depth_m`` [m] below it (the model is a union of closed shells:
+    under a handrail's top its bar's bottom, 25 mm; under a bolt's head the seam strip's top, 6 mm; under a
+    seam strip's top the skin, 3 mm, is lower than ``height_m``; under the skin the far hull, metres).
+    Their deviation differs from the skin's around them by the pose's tilt times their height (0.3 deg x
+    0.1 m = 0.5 mm), so a reference over both is wrong there: they stay masked whatever the registration."""
     if grid.n == 0:
         return np.zeros(0, bool)
-    tree = cKDTree(grid.centre_T)
-    sm = tree.sparse_distance_matrix(tree, reach_m, output_type="ndarray")
-    i, j = sm["i"], sm["j"]
-    h = np.einsum("ij,ij->i", grid.centre_T[j] - grid.centre_T[i], grid.normal_T[i])
-    order = np.lexsort((h, i))
-    i, h = i[order], h[order]
-    start = np.searchsorted(i, np.arange(grid.n))
-    cnt = np.bincount(i, minlength=grid.n)
-    med = np.where(cnt > 0, h[np.minimum(start + cnt // 2, len(h) - 1)], 0.0)
-    return med < -height_m
+    eps = 1e-5
+    t = model.cast_rays(grid.centre_T - eps * grid.normal_T, -grid.normal_T)[0] + eps
+    return (t > height_m) & (t < depth_m)
 
 
 def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.ndarray, smooth: np.ndarray,
