@@ -638,8 +638,9 @@ class InspectionConfig(_Model):
         description="with near_register, a strip's points are registered in windows of this much of its time [s]",
     )
     near_max_shift_mm: Float = Field(
-        25.0, gt=0.0, le=200.0, json_schema_extra=EXPERT,
-        description="with near_register, the largest along-surface shift searched (the pose's 3-sigma) [mm]",
+        35.0, gt=0.0, le=200.0, json_schema_extra=EXPERT,
+        description="with near_register, the largest along-surface shift searched (the pose's error along the "
+                    "track reached 27 mm on survey-patch) [mm]",
     )
     near_min_edge_mm: Float = Field(
         20.0, gt=0.0, le=10000.0, json_schema_extra=EXPERT,

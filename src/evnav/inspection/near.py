@@ -143,7 +143,7 @@ def directions(C: np.ndarray, s: np.ndarray, S: int, pixel_m: float) -> tuple[np
 
 def register_near_features(model: ShapeModel, pts: PlacedPoints, use: np.ndarray, labels: np.ndarray,
                            near_pt: np.ndarray, *, window_s: float = 4.0, pixel_m: float = 5e-4,
-                           max_shift_m: float = 0.025, reach_m: float = 0.01, clip_m: float = 0.01,
+                           max_shift_m: float = 0.035, reach_m: float = 0.01, clip_m: float = 0.01,
                            min_edge_m: float = 0.02, max_rms_m: float = 5e-4, max_dev_m: float = 0.0025,
                            min_pixels: int = 100
                            ) -> tuple[PlacedPoints, np.ndarray, list[NearWindow]]:

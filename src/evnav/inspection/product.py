@@ -68,7 +68,7 @@ class InspectionParams:
     near_register: bool = False
     near_window_s: float = 4.0
     near_clear_m: float = 0.005
-    near_max_shift_m: float = 0.025
+    near_max_shift_m: float = 0.035
     near_min_edge_m: float = 0.02
 
 
