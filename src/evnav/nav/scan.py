@@ -18,7 +18,7 @@ import numpy as np
 
 from evnav import frames
 from evnav.messages import LaserProfile
-from evnav.nav.strapdown import qmul_floats
+from evnav.nav.strapdown import expq_floats, qmul_floats
 
 
 def _pose(p, q, what: str) -> tuple[np.ndarray, np.ndarray]:
@@ -191,13 +191,4 @@ def slerp_floats(aw, ax, ay, az, bw, bx, by, bz, s):
     else:
         k = 2.0 * math.atan2(sv, rw)
         dx, dy, dz = k * rx / sv, k * ry / sv, k * rz / sv
-    fx, fy, fz = s * dx, s * dy, s * dz  # exp_quat(s dq)
-    ang = math.sqrt(fx * fx + fy * fy + fz * fz)
-    if ang < frames.EPS_ANGLE:
-        ew, ex, ey, ez = 1.0, 0.5 * fx, 0.5 * fy, 0.5 * fz
-        m = math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
-        ew, ex, ey, ez = ew / m, ex / m, ey / m, ez / m
-    else:
-        h = math.sin(0.5 * ang) / ang
-        ew, ex, ey, ez = math.cos(0.5 * ang), h * fx, h * fy, h * fz
-    return qmul_floats(aw, ax, ay, az, ew, ex, ey, ez)
+    return qmul_floats(aw, ax, ay, az, *expq_floats(s * dx, s * dy, s * dz))

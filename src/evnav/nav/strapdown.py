@@ -33,7 +33,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import expm
 
-from evnav.frames import quat_to_dcm_floats
+from evnav.frames import EPS_ANGLE, quat_to_dcm_floats
 from evnav.messages import ImuSample
 
 
@@ -173,6 +173,18 @@ def qmul_floats(aw, ax, ay, az, bw, bx, by, bz):
             aw * bx + ax * bw + ay * bz - az * by,
             aw * by - ax * bz + ay * bw + az * bx,
             aw * bz + ax * by - ay * bx + az * bw)
+
+
+def expq_floats(x, y, z):
+    """``exp(r)`` of a rotation vector ``r = (x, y, z)`` [rad] as a float 4-tuple (:func:`frames.exp_quat`'s
+    formula: Solà 2017, eq. 101; below ``EPS_ANGLE`` the first-order quaternion, normalised)."""
+    a = math.sqrt(x * x + y * y + z * z)
+    if a < EPS_ANGLE:
+        w, x, y, z = 1.0, 0.5 * x, 0.5 * y, 0.5 * z
+        m = math.sqrt(w * w + x * x + y * y + z * z)
+        return w / m, x / m, y / m, z / m
+    h = math.sin(0.5 * a) / a
+    return math.cos(0.5 * a), h * x, h * y, h * z
 
 
 def attitude_step(q, n, dt, dthx, dthy, dthz):

@@ -16,7 +16,7 @@ from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.linalg.lapack import dpotrs as _dpotrs
 from scipy.stats import chi2
 
-from evnav.frames import EPS_ANGLE, log_quat, quat_conj, quat_mul
+from evnav.frames import log_quat, quat_conj, quat_mul
 from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR, PoseFix
 from evnav.nav import strapdown as sd
 
@@ -41,17 +41,8 @@ def _eye(n: int) -> np.ndarray:
 def inject(nominal: sd.NominalState, dx: np.ndarray) -> sd.NominalState:
     """Nominal ⊕ error: additive for p, v, biases; ``q <- q ⊗ exp(dtheta)`` (Solà 2017, eq. 283), the
     quaternion on floats (:func:`frames.exp_quat`'s formula)."""
-    tx, ty, tz = dx[IDX_TH].tolist()
-    a = math.sqrt(tx * tx + ty * ty + tz * tz)
-    if a < EPS_ANGLE:
-        ew, ex, ey, ez = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
-        m = math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
-        ew, ex, ey, ez = ew / m, ex / m, ey / m, ez / m
-    else:
-        sa = math.sin(0.5 * a) / a
-        ew, ex, ey, ez = math.cos(0.5 * a), sa * tx, sa * ty, sa * tz
     qw, qx, qy, qz = nominal.q_OB.tolist()
-    q = sd.qmul_floats(qw, qx, qy, qz, ew, ex, ey, ez)
+    q = sd.qmul_floats(qw, qx, qy, qz, *sd.expq_floats(*dx[IDX_TH].tolist()))
     m = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     if q[0] < 0.0:
         m = -m
