@@ -50,7 +50,6 @@ class Codec:
 
     def __init__(self, msgdef: str):
         self.fields = parse_fields(msgdef)
-        self.names = [name for name, _ in self.fields]
         # the decoding plan, field by field: (name, kind, struct, size, count: None for a sequence)
         self._plan = []
         for name, typ in self.fields:
@@ -108,14 +107,6 @@ class Codec:
                     buf += b"\x00" * _pad(len(buf), 4) + _U32.pack(a.size)
                 buf += b"\x00" * _pad(len(buf), 8) + a.tobytes()
         return HEADER + bytes(buf)
-
-    def decode(self, data: bytes) -> dict:
-        """Field values by name: floats, ints, bools, strings, and float64 arrays (read-only views of
-        ``data`` for sequences)."""
-        vals = self.values(data)
-        if self._fixed is not None:
-            vals = [np.array(v) if n else v for v, n in zip(vals, self._sizes)]
-        return dict(zip(self.names, vals))
 
     def values(self, data: bytes) -> list:
         """Field values in definition order; a fixed-size array is a tuple of floats (the caller

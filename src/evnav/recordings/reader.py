@@ -135,6 +135,16 @@ class Recording:
             elif isinstance(rec, Channel):
                 chans[rec.id] = (rec.topic, self._how(rec, schemas.get(rec.schema_id), ros_dec))
 
+        def message(ch: int, log_ns: int, buf: bytes, a: int, b: int) -> Event | None:
+            """The event of a message whose data is ``buf[a:b]`` (copied only on a topic the replay reads)."""
+            topic, how = chans.get(ch, ("?", None))
+            counts[topic] += 1
+            if how is None:
+                if topic not in foxglove:
+                    unknown[topic] += 1
+                return None
+            return self._event(how, ch, log_ns, buf[a:b], ros_dec)
+
         for rec in _chain(first, self._records):
             if isinstance(rec, _ChunkData):
                 buf, off, end = rec.buf, 0, len(rec.buf)
@@ -143,27 +153,15 @@ class Recording:
                     off += 9
                     if op == Opcode.MESSAGE:
                         ch, _, log_ns, _ = _MESSAGE.unpack_from(buf, off)
-                        topic, how = chans.get(ch, ("?", None))
-                        counts[topic] += 1
-                        if how is None:
-                            if topic not in foxglove:
-                                unknown[topic] += 1
-                        else:
-                            ev = self._event(how, ch, log_ns, buf[off + 22:off + length], ros_dec)
-                            if ev is not None:
-                                yield ev
+                        ev = message(ch, log_ns, buf, off + 22, off + length)
+                        if ev is not None:
+                            yield ev
                     elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
                         body = ReadDataStream(BytesIO(buf[off:off + length]))
                         record(Schema.read(body) if op == Opcode.SCHEMA else Channel.read(body))
                     off += length
             elif isinstance(rec, Message):  # a message outside a chunk (an unchunked file)
-                topic, how = chans.get(rec.channel_id, ("?", None))
-                counts[topic] += 1
-                if how is None:
-                    if topic not in foxglove:
-                        unknown[topic] += 1
-                    continue
-                ev = self._event(how, rec.channel_id, rec.log_time, rec.data, ros_dec)
+                ev = message(rec.channel_id, rec.log_time, rec.data, 0, len(rec.data))
                 if ev is not None:
                     yield ev
             elif isinstance(rec, Metadata):
