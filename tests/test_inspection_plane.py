@@ -6,7 +6,7 @@ import numpy as np
 
 from evnav.geometry.shape import ShapeModel
 from evnav.inspection.cells import cell_grid
-from evnav.inspection.detect import _tangent_basis, plane_reference
+from evnav.inspection.detect import plane_reference, tangent_basis
 
 
 def test_plane_reference_equals_a_per_cell_weighted_least_squares_fit():
@@ -21,7 +21,7 @@ def test_plane_reference_equals_a_per_cell_weighted_least_squares_fit():
     weight = np.where(rng.uniform(size=grid.n) < 0.2, 0.0, rng.uniform(0.5, 2.0, grid.n))
     r = 0.03
     val, grad, rms = plane_reference(grid, mean, weight, r)
-    e1, e2 = _tangent_basis(grid.normal_T)
+    e1, e2 = tangent_basis(grid.normal_T)
     src = np.flatnonzero((weight > 0) & np.isfinite(mean))
     checked = 0
     for i in np.flatnonzero(np.isfinite(mean))[::7]:

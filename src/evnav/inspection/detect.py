@@ -54,7 +54,9 @@ class Detection:
         return np.array([self.x_T_m, self.y_T_m, self.z_T_m])
 
 
-def _tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit axes ``(e1, e2)`` (N, 3) of the planes normal to the unit rows ``n`` (N, 3), ``(e1, e2, n)``
+    right-handed."""
     a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
     e1 = np.cross(n, a)
     e1 /= np.linalg.norm(e1, axis=1)[:, None]
@@ -104,7 +106,7 @@ def plane_reference(grid: CellGrid, mean: np.ndarray, weight: np.ndarray, radius
     ``sum w y d = Y1 - Y0 c_i`` projected on the tangent basis; the residual's ``sum w e^2 = YY - 2 x.b + x^T A x``."""
     from scipy.sparse import coo_matrix
 
-    e1, e2 = _tangent_basis(grid.normal_T)
+    e1, e2 = tangent_basis(grid.normal_T)
     dst = np.flatnonzero(np.isfinite(mean) & (True if at is None else at))
     src = np.flatnonzero((weight > 0) & np.isfinite(mean))
     val, rms = np.full(grid.n, np.nan), np.full(grid.n, np.nan)

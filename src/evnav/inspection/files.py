@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evnav.inspection.detect import Detection, _tangent_basis
+from evnav.inspection.detect import Detection, tangent_basis
 
 DETECTION_COLUMNS = ("x_T_m", "y_T_m", "z_T_m", "size_mm", "depth_mm", "confidence", "n_points", "n_bins")
 _PLY_TYPES = {"f4": "float", "f8": "double", "u1": "uchar", "i4": "int", "u4": "uint"}
@@ -49,7 +49,7 @@ def write_coverage_ply(path, result) -> Path:
     """Each cell a square of the cell's edge in its tangent plane (two triangles, four vertices carrying
     the cell's ``covered``, ``density_per_mm2``, ``deviation_mm``, ``asbuilt_mm``, ``count``)."""
     g, m = result.grid, result.map
-    e1, e2 = _tangent_basis(g.normal_T)
+    e1, e2 = tangent_basis(g.normal_T)
     h = 0.5 * g.size_m
     corners = np.stack([g.centre_T + h * (a * e1 + b * e2) for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))], 1)
     dt = [("x", "f8"), ("y", "f8"), ("z", "f8"), ("nx", "f4"), ("ny", "f4"), ("nz", "f4"), ("red", "u1"),

@@ -47,6 +47,7 @@ from scipy.ndimage import distance_transform_edt
 from scipy.signal import fftconvolve
 
 from evnav.geometry.shape import ShapeModel
+from evnav.inspection.detect import tangent_basis
 from evnav.inspection.placement import PlacedPoints
 
 SLOPE_MIN = 0.2  # |grad H| above this in a pixel: the model turns there (a wall, an edge) [-]
@@ -69,12 +70,6 @@ class NearWindow:
     edge_min_mm: float
     rms_mm: float = float("nan")
     placed: bool = False
-
-
-def _basis(n0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    e1 = np.cross(n0, [1.0, 0.0, 0.0] if abs(n0[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(n0, e1)
 
 
 def model_heights(model: ShapeModel, o: np.ndarray, n0: np.ndarray, e1: np.ndarray, e2: np.ndarray,
@@ -176,7 +171,7 @@ def register_near_features(model: ShapeModel, pts: PlacedPoints, use: np.ndarray
                 n0 /= np.linalg.norm(n0)
                 n0 = nrm[fit][nrm[fit] @ n0 > np.cos(np.radians(10.0))].mean(axis=0)
             n0 /= np.linalg.norm(n0)
-            e1, e2 = _basis(n0)
+            (e1,), (e2,) = tangent_basis(n0[None])
             d = pts_T[fit] - o
             uu, vv, hh = d @ e1, d @ e2, d @ n0
             lo = np.array([uu.min(), vv.min()])
