@@ -32,10 +32,10 @@ from evnav.control.clearance import clear_stretch
 from evnav.control.footprint import LaserFootprint, RegionCells, cell_centres, lit_points, sensor_poses
 from evnav.control.guidance import fixed_heading, plan_pass, unit_rows
 from evnav.geometry.shape import ShapeModel
+from evnav.inspection.cells import components, neighbours_26
 
 ROLL_STEP_DEG = 2.0  # candidate rolls: every this many degrees up to the limit
 _SEARCH_THIN = 4  # the candidates are ranked on every 4th profile (4 mm apart), the kept pass counted on all
-_NEIGHBOURS = np.array(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1], indexing="ij")).reshape(3, -1).T
 
 
 @dataclass(frozen=True)
@@ -74,32 +74,16 @@ class FillPass:
 def uncovered_patches(cells: RegionCells, covered: np.ndarray, min_area_m2: float) -> list[Patch]:
     """Connected patches (touching cells, 26-neighbourhood) of the cells not ``covered`` of at least
     ``min_area_m2`` [m²], largest first (the inspection product's gap rule on the planner's cells)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     members = np.flatnonzero(~np.asarray(covered, bool))
     if not len(members):
         return []
-    codes = cells.codes
+    codes = cells.codes  # pack()'s codes (footprint.cell_codes): the voxel indices back from them
     mask = (1 << 21) - 1
-    ijk = np.column_stack([codes >> 42, (codes >> 21) & mask, codes & mask])
-    rows, cols = [], []
-    for d in _NEIGHBOURS:
-        if not d.any():
-            continue
-        q = ijk[members] + d
-        kk = (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
-        j = np.minimum(np.searchsorted(codes, kk), len(codes) - 1)
-        ok = (codes[j] == kk) & ~covered[j]
-        rows.append(members[ok])
-        cols.append(j[ok])
-    rows, cols = np.concatenate(rows), np.concatenate(cols)
-    n = len(codes)
-    _, lab = connected_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)), directed=False)
+    ijk = np.column_stack([codes >> 42, (codes >> 21) & mask, codes & mask]) - (1 << 20)
+    rows, cols = neighbours_26(ijk, codes, members)
     out = []
     centres = cell_centres(codes, cells.cell_m)
-    for comp in np.split(members[np.argsort(lab[members], kind="stable")],
-                         np.flatnonzero(np.diff(np.sort(lab[members], kind="stable"))) + 1):
+    for comp in components(len(codes), members, rows, cols):
         a = float(cells.area_m2[comp].sum())
         if a >= min_area_m2:
             out.append(Patch((cells.area_m2[comp, None] * centres[comp]).sum(axis=0) / a, a, comp))
