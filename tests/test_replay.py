@@ -211,3 +211,7 @@ def test_bad_inputs_are_dropped_with_a_count_or_refused_in_one_line(sim_run, tmp
     junk.write_bytes(b"not an mcap file at all")
     out = evnav("replay", str(junk), "--no-plots", cwd=tmp_path)
     assert out.returncode == 2 and out.stderr.count("\n") == 1 and "not an MCAP file" in out.stderr
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    out = evnav("replay", str(empty), "--no-plots", cwd=tmp_path)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1 and "the file is empty" in out.stderr

@@ -61,6 +61,8 @@ class Recording:
         self.path = Path(path)
         if not self.path.is_file():
             raise RecordingError(f"recording {self.path}: no such file")
+        if self.path.stat().st_size == 0:
+            raise RecordingError(f"recording {self.path}: the file is empty (0 bytes), not an MCAP file")
         self.ros2 = ros2
         self.metadata: dict[str, dict[str, str]] = {}
         self.counts: Counter = Counter()  # messages read per topic
