@@ -9,6 +9,8 @@ product's own numbers.
 
 from __future__ import annotations
 
+import csv
+
 import numpy as np
 import open3d as o3d
 import pytest
@@ -146,6 +148,12 @@ def test_files_open_in_open3d_and_trimesh(scene, tmp_path):
     assert np.abs(np.asarray(tc.vertices) - res.points.pts_T).max() < 1e-12
     back = read_detections(tmp_path / "detections.csv")
     assert [round(d.depth_mm, 3) for d in back] == [round(d.depth_mm, 3) for d in res.detections]
+    with (tmp_path / "gaps.csv").open() as fh:
+        gaps = list(csv.DictReader(fh))
+    assert [g["gap"] for g in gaps] == [f"G{k + 1}" for k in range(len(res.gaps))] and len(gaps) == 2
+    for row, g in zip(gaps, res.gaps):
+        assert [float(row[k]) for k in ("x_T_m", "y_T_m", "z_T_m")] == pytest.approx(g.centre_T, abs=1e-6)
+        assert float(row["area_cm2"]) == pytest.approx(g.area_m2 * 1e4, abs=0.01)
     for name in ("coverage.png", "deviation.png"):
         assert (tmp_path / name).stat().st_size > 10_000
 

@@ -1,5 +1,6 @@
 """The product's files: ``coverage.ply`` (the region's cells as small squares with coverage, density and
-deviation), ``points.ply`` (the cloud in T with time and deviation), ``detections.csv``, ``strips.csv``
+deviation), ``points.ply`` (the cloud in T with time and deviation), ``detections.csv``, ``gaps.csv`` (the uncovered
+patches), ``strips.csv``
 (each survey strip's registration, :mod:`evnav.inspection.strips`), and for a sortie of a split survey
 ``points.npz`` (every placed point's fields, lossless, to merge the sorties).
 
@@ -87,6 +88,20 @@ def write_detections(path, detections: list[Detection]) -> Path:
         for d in detections:
             w.writerow([f"{d.x_T_m:.6f}", f"{d.y_T_m:.6f}", f"{d.z_T_m:.6f}", f"{d.size_mm:.3f}", f"{d.depth_mm:.4f}",
                         f"{d.confidence:.4f}", d.n_points, d.n_bins])
+    return Path(path)
+
+
+GAP_COLUMNS = ("gap", "x_T_m", "y_T_m", "z_T_m", "area_cm2")
+
+
+def write_gaps(path, gaps) -> Path:
+    """``gaps.csv``: a row per uncovered patch (:class:`evnav.inspection.surface_map.Gap`), numbered ``G1``,
+    ``G2``, ... as the maps and the report number them: its centre in T [m] and its area [cm²]."""
+    with Path(path).open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(GAP_COLUMNS)
+        for k, g in enumerate(gaps, 1):
+            w.writerow([f"G{k}", *(f"{v:.6f}" for v in g.centre_T), f"{g.area_m2 * 1e4:.2f}"])
     return Path(path)
 
 

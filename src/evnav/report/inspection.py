@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evnav.inspection.files import write_coverage_ply, write_detections, write_points_ply, write_strips
+from evnav.inspection.files import write_coverage_ply, write_detections, write_gaps, write_points_ply, write_strips
 
 _NAMED_COS = np.cos(np.radians(10.0))  # a map direction this close to a T axis is named after it
 
@@ -234,13 +234,14 @@ def _draw(path, result, layers, missed_T, title):
 
 
 def write_product(result, folder, truth=None, plots: bool = True) -> None:
-    """coverage.ply, points.ply, detections.csv and (``plots``) coverage.png, deviation.png in ``folder``;
+    """coverage.ply, points.ply, detections.csv, gaps.csv and (``plots``) coverage.png, deviation.png in ``folder``;
     ``truth`` (:class:`evnav.sim.defects.Defect` list, the world's) only marks missed defects on the maps."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     write_coverage_ply(folder / "coverage.ply", result)
     write_points_ply(folder / "points.ply", result.points)
     write_detections(folder / "detections.csv", result.detections)
+    write_gaps(folder / "gaps.csv", result.gaps)
     if result.strips:
         write_strips(folder / "strips.csv", result.strips)
     if not plots or result.grid.n == 0:
