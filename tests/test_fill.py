@@ -151,3 +151,53 @@ def test_patches_of_a_covered_mask():
     assert set(out[0].cells) == set(np.flatnonzero(block))
     assert [p.area_m2 for p in uncovered_patches(cells, covered, 2e-4)] == [pytest.approx(6e-4)]
     assert uncovered_patches(cells, np.ones(len(codes), bool), 0.0) == []
+
+
+RAIL_W_M, RAIL_H_M = 0.03, 0.12  # a solid rail standing on the plate (its top 0.12 m nearer the sensor)
+
+
+def _rail_plan(footprint, cross_track_m):
+    """A plate with a solid rail along z, and a region (the plate's top and the rail's) as wide as five
+    strips spaced so that two swaths overlap by 0.5 mm on the rail's top, which lies where strips 1 and 2
+    meet; the plan with fill-in passes guarding ``cross_track_m``, the cells and the rail top's."""
+    r, S, m = 0.6, footprint.swath_m(0.6), 0.025  # standoff, swath on the plate, the plan's edge margin
+    spacing = S * (r - RAIL_H_M) / r - 0.0005
+    half = 0.5 * (4 * spacing + S - 2 * m)  # five strips: (W + 2m - S) / 4 = spacing
+    rail_y = -half - m + 0.5 * S + 1.5 * spacing  # between the centre lines of strips 1 and 2
+    plate = trimesh.creation.box((0.04, 2.0, 2.0))
+    plate.apply_translation([-0.02, 0.0, 0.0])
+    rail = trimesh.creation.box((RAIL_H_M, RAIL_W_M, 1.2))
+    rail.apply_translation([0.5 * RAIL_H_M, rail_y, 0.0])
+    mesh = trimesh.util.concatenate([plate, rail])
+    model = ShapeModel(mesh.vertices, mesh.faces, "rail-plate")
+    box = ([-0.01, -half, -0.3], [RAIL_H_M + 0.01, half, 0.3])
+    faces = region_faces(model, *box, (1.0, 0.0, 0.0), 20.0)
+    cells = region_cells(model, faces, *box, 0.005)
+    kw = {"cells": cells, "min_points": MIN_POINTS, "laser_rate_hz": RATE_HZ, "ray_step": RAY_STEP,
+          "min_area_m2": 10e-4, "roll_max_rad": math.radians(16.0), "cross_track_m": cross_track_m}
+    plan = plan_survey(model, faces, *box, footprint, strip_axis_T=(0.0, 0.0, 1.0), fill=kw, kg_of=_kg)
+    from evnav.control.footprint import cell_centres
+
+    c = cell_centres(cells.codes, cells.cell_m)
+    top = (c[:, 0] > RAIL_H_M - 0.003) & (np.abs(c[:, 1] - rail_y) < 0.5 * RAIL_W_M - 0.003) & (np.abs(c[:, 2]) < 0.29)
+    return model, plan, cells, top, rail_y
+
+
+@pytest.mark.slow
+def test_a_raised_top_where_two_swaths_barely_meet_gets_a_fill_pass(footprint):
+    """On the rail's top the swath is S (r - h) / r: with the strips spaced for 20 % overlap of the 98 mm swath
+    on the plate, two swaths overlap there by about 0.5 mm, so the strips as planned cover it and strips drifted
+    apart by 2 x 10 mm leave a band. Planned for that drift, a fill-in pass covers the top on its own."""
+    from evnav.control.fill import pass_counts
+
+    model, p0, cells, top, rail_y = _rail_plan(footprint, 0.0)
+    overlap_top = p0.swath_m * (0.6 - RAIL_H_M) / 0.6 - p0.spacing_m
+    assert p0.strips == 5 and top.sum() > 100 and 0.0 < overlap_top < 0.002  # the swaths just meet on the top
+    assert p0.fills == []  # as planned, nothing to fill: the top is (just) covered
+    _, p1, _, _, _ = _rail_plan(footprint, 0.010)
+    assert len(p1.fills) >= 1
+    f = p1.fills[0]
+    assert abs(f.patch.centre_T[1] - rail_y) < RAIL_W_M  # laid for the rail's top
+    n = sum(pass_counts(model, footprint, cells, g.p_T, g.C_TR, step_m=0.03 / RATE_HZ, ray_step=RAY_STEP)
+            for g in p1.fills)
+    assert (n[top] >= MIN_POINTS).mean() > 0.95  # the fill passes alone cover the top: no strip boundary on it

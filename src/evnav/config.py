@@ -497,6 +497,12 @@ class SurveyConfig(_Model):
         description="fill-in passes: a predicted gap this large gets one, and a pass is kept only if it adds this "
                     "much covered area [cm2]",
     )
+    fill_cross_track_mm: Float = Field(
+        7.5, ge=0.0, le=50.0,
+        description="fill-in passes: the gaps filled are those of the strips as planned and of the strips shifted "
+                    "alternately by +- this across the track, so a raised surface where two swaths barely meet stays "
+                    "covered when the flown strips drift apart (docs/survey.md sec. 6.2; 0: as planned only) [mm]",
+    )
 
     @model_validator(mode="after")
     def _directions(self):

@@ -23,7 +23,11 @@ with an approach from the start pose (docs/survey.md).
 5. With ``fill``, the strips' predicted coverage is ray-cast and each uncovered patch larger than the
    gap threshold gets a fill-in pass along the strips with the sensor rolled about the track to look
    under what shades it, kept where it adds coverage (:mod:`evnav.control.fill`); the passes are flown
-   after the strips, joined by pivots.
+   after the strips, joined by pivots. The coverage is also cast with the strips shifted alternately
+   by ``±cross_track_m`` across the track (even strips one way, odd the other, then the reverse: every
+   pair of neighbours drifted apart by twice that) and a cell counts as covered only if it is in all
+   three: a surface standing above the skin sees a narrower swath (``S (r − h) / r``), so where two
+   swaths meet on it with less overlap than the flown strips' relative error, the fill covers it.
 6. With a sortie's time or propellant limited, whole strips are split into sorties, each with its own
    approach (:mod:`evnav.control.sorties`).
 """
@@ -174,7 +178,8 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
     ``fill`` (None: none) adds fill-in passes after the strips (:func:`evnav.control.fill.plan_fills`,
     step 5): ``cells`` (the region's :class:`~evnav.control.footprint.RegionCells`), ``min_points``,
     ``laser_rate_hz`` [Hz], ``ray_step`` (as :func:`~evnav.control.footprint.predict_coverage`),
-    ``min_area_m2`` [m²] (the patches filled and the least area a pass must add) and ``roll_max_rad`` [rad]."""
+    ``min_area_m2`` [m²] (the patches filled and the least area a pass must add), ``roll_max_rad`` [rad] and
+    ``cross_track_m`` [m] (step 5; absent or 0: the strips as planned only)."""
     if len(faces) == 0:
         raise SurveyError("the region selects no face of the model: move or widen its box, or widen its cone",
                           "region")
@@ -250,10 +255,20 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
     fills, patches, fill_time, fill_kg = [], [], 0.0, 0.0
     if fill is not None:
         base = build(segments)
-        cov = predict_coverage(model, base, footprint, fill["cells"], min_points=fill["min_points"],
-                               laser_rate_hz=fill["laser_rate_hz"], ray_step=fill["ray_step"])
+        def predict(path):
+            return predict_coverage(model, path, footprint, fill["cells"], min_points=fill["min_points"],
+                                    laser_rate_hz=fill["laser_rate_hz"], ray_step=fill["ray_step"])
+
+        cov = predict(base)
+        counts = cov.counts
+        d = fill.get("cross_track_m", 0.0)
+        if d > 0.0:  # step 5: the strips drifted apart, each boundary in turn
+            for sgn in (1.0, -1.0):
+                moved = [(name, p + sgn * (-1.0) ** int(name.split()[1]) * d * wx, *rest)
+                         for name, p, *rest in segments]
+                counts = np.minimum(counts, predict(build(moved)).counts)
         fills, patches = plan_fills(
-            model, footprint, fill["cells"], cov.counts, (c, a, wx, u), min_points=fill["min_points"],
+            model, footprint, fill["cells"], counts, (c, a, wx, u), min_points=fill["min_points"],
             min_area_m2=fill["min_area_m2"], roll_max_rad=fill["roll_max_rad"], standoff_m=standoff_m,
             speed_mps=speed_mps, laser_rate_hz=fill["laser_rate_hz"], ray_step=fill["ray_step"], stripe_x_m=x_s,
             margin_m=edge_margin_m, clearance_m=clearance_m, standoff_max_m=standoff_max_m,

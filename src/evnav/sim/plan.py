@@ -60,7 +60,7 @@ def survey_from_config(cfg: ScenarioConfig, model: ShapeModel, footprint: LaserF
         cells = region_cells(model, faces, r.box_min_T, r.box_max_T, s.coverage_cell_mm * 1e-3)
         fill = {"cells": cells, "min_points": s.coverage_min_points, "laser_rate_hz": cfg.laser.rate_hz,
                 "ray_step": s.coverage_ray_step, "min_area_m2": s.fill_gap_min_cm2 * 1e-4,
-                "roll_max_rad": math.radians(s.fill_roll_max_deg)}
+                "roll_max_rad": math.radians(s.fill_roll_max_deg), "cross_track_m": s.fill_cross_track_mm * 1e-3}
     try:
         plan = plan_survey(model, faces, r.box_min_T, r.box_max_T, footprint, standoff_m=s.standoff_m,
                            speed_mps=s.speed_mps, overlap=s.overlap, clearance_m=clearance_m(cfg),
