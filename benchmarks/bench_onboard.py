@@ -11,10 +11,11 @@ a file written by another version of the code (run that version with its ``src``
 
 ``--profile KIND`` (``imu``, ``cmd``, ``prof``, ``state`` or ``all``) profiles one more run of the
 navigator alone under cProfile, only inside the calls of that kind, and prints the 40 costliest
-functions by their own time.
+functions by their own time. ``--parts`` times the filter's pieces alone on a filter taken at
+mid-run (:func:`parts`: one prediction step, one covariance block, one accelerometer update).
 
 Usage: ``python benchmarks/bench_onboard.py [seconds] [repeats] [--save FILE | --check FILE]
-[--profile KIND] [--set section.key=value ...]`` (default 60 s, 3 runs; ``--set`` as on the command
+[--profile KIND] [--parts] [--set section.key=value ...]`` (default 60 s, 3 runs; ``--set`` as on the command
 line, e.g. ``--set nav.max_scan_points=1000``).
 """
 
@@ -88,15 +89,56 @@ def profile(cfg, events, kind: str) -> None:
     pstats.Stats(pr).sort_stats("tottime").print_stats(40)
 
 
+def parts(cfg, events, repeats: int = 1000) -> dict[str, float]:
+    """CPU µs of the filter's pieces alone (minimum of ``repeats``; the minimum is the least disturbed
+    by other processes): the navigator is fed ``events`` up to the first command past the middle, its
+    filter saved, and then restored and fed the next ten IMU samples (with the thrust model's forces
+    of each, computed once) again and again: ``predict`` per sample (nine, no covariance block), the
+    covariance block that the tenth closes, the accelerometer update after it, and the restore."""
+    nav = build(cfg).navigator
+    calls = {"imu": nav.on_imu, "cmd": nav.on_command, "prof": nav.on_profile, "state": lambda _: nav.state()}
+    i = 0
+    while True:
+        kind, msg = events[i]
+        calls[kind](msg)
+        i += 1
+        if kind == "cmd" and i > len(events) // 2:
+            break
+    ekf, tm = nav.ekf, nav.thrust_model
+    imus = [m for k, m in events[i:i + 40] if k == "imu"][:10]
+    forces = [tm.thruster_specific_forces(m.t - m.dt, m.t) for m in imus]
+    saved = ekf.snapshot()
+
+    def fly(n: int, accel: bool = False) -> None:
+        ekf.restore(saved)
+        for imu, F in zip(imus[:n], forces[:n]):
+            ekf.predict(imu, f_thr_B=F, checked=True)
+        if accel:
+            ekf.update_accel()
+
+    def best(n: int, accel: bool = False) -> float:
+        cpu, out = time.process_time, []
+        for _ in range(repeats):
+            c0 = cpu()
+            fly(n, accel)
+            out.append(cpu() - c0)
+        return 1e6 * min(out)
+
+    t0, t9, t10, t10a = best(0), best(9), best(10), best(10, True)
+    step = (t9 - t0) / 9
+    return {"restore [us]": t0, "predict per sample [us]": step, "covariance block [us]": t10 - t9 - step,
+            "accelerometer update [us]": t10a - t10}
+
+
 NAMES = {"imu": "on_imu (prediction, landing fixes)", "cmd": "on_command (accelerometer update)",
          "prof": "on_profile (scan windows)", "state": "state() reads"}
 
 
 def measure(seconds: float = 60.0, repeats: int = 3, sets: tuple[str, ...] = (),
-            profile_kind: str | None = None) -> tuple[dict[str, float], list]:
+            profile_kind: str | None = None, with_parts: bool = False) -> tuple[dict[str, float], list]:
     """``({input: CPU ms per simulated second (median of repeats)}, the states of the last run)``;
     ``sets`` settings ``section.key=value`` on top of the default mission; ``profile_kind``: then
-    :func:`profile` of that kind of call."""
+    :func:`profile` of that kind of call; ``with_parts``: then :func:`parts`, printed."""
     limit_threads(1)
     cfg = parse_config({"duration_s": seconds, "seed": 1})
     cfg = override(cfg, parse_sets(list(sets))) if sets else cfg
@@ -106,6 +148,9 @@ def measure(seconds: float = 60.0, repeats: int = 3, sets: tuple[str, ...] = (),
     med = {k: 1e3 * statistics.median(r[0][k] for r in runs) / seconds for k in runs[0][0]}
     if profile_kind:
         profile(cfg, tap.events, profile_kind)
+    if with_parts:
+        for k, v in parts(cfg, tap.events).items():
+            print(f"{k:38s} {v:8.1f}")
     return med, runs[-1][1]
 
 
@@ -139,7 +184,8 @@ if __name__ == "__main__":
     kind = opts.get("--profile")
     if kind not in (None, "imu", "cmd", "prof", "state", "all"):
         sys.exit(f"bench_onboard: --profile {kind!r} is not one of imu, cmd, prof, state, all")
-    med, states = measure(secs, reps, tuple(sets), kind)
+    with_parts = "--parts" in sys.argv
+    med, states = measure(secs, reps, tuple(sets), kind, with_parts)
     for k, v in med.items():
         print(f"{NAMES[k]:38s} {v:8.2f} ms/sim-s")
     total = sum(med.values())
