@@ -94,11 +94,15 @@ def median_reference(grid: CellGrid, mean: np.ndarray, weight: np.ndarray, radiu
     return out
 
 
-def plane_reference(grid: CellGrid, mean: np.ndarray, weight: np.ndarray, radius_m: float, at: np.ndarray | None = None):
+def plane_reference(grid: CellGrid, mean: np.ndarray, weight: np.ndarray, radius_m: float, at: np.ndarray | None = None,
+                    *, leverage: bool = False):
     """Per cell with a mean (of ``at``, a mask, if given): the plane's value [m], gradient in T (tangent)
     and the RMS of the neighbours about it [m] (the reference's local error), over the cells within
     ``radius_m`` of weight > 0 (weighted least squares in the cell's tangent plane); NaN where fewer
-    than 6 such cells.
+    than 6 such cells. ``leverage``: a fourth array, the plane's leverage at the cell
+    ``sqrt(S0 (A^-1)_00)`` [-] (the standard error of the plane's value at the cell over that of a mean of
+    the same neighbours: 1 where they surround the cell symmetrically, about 1.9 for a half disc, more
+    where the cell lies beyond them: a strip's end, a region's edge, a narrow band).
 
     The normal equations from moments: one sparse product of the neighbour pairs with per-cell
     ``w, w c, w c c^T, w y, w y c, w y^2, 1`` (``c`` the centres less their mean, ``y`` the means), then with
@@ -111,8 +115,9 @@ def plane_reference(grid: CellGrid, mean: np.ndarray, weight: np.ndarray, radius
     src = np.flatnonzero((weight > 0) & np.isfinite(mean))
     val, rms = np.full(grid.n, np.nan), np.full(grid.n, np.nan)
     grad = np.full((grid.n, 3), np.nan)
+    lev = np.full(grid.n, np.nan)
     if src.size < 6:
-        return val, grad, rms
+        return (val, grad, rms, lev) if leverage else (val, grad, rms)
     k, j = _pairs(grid, dst, src, radius_m)
     m = len(dst)
     c = grid.centre_T[src] - grid.centre_T[src].mean(axis=0)
@@ -146,7 +151,14 @@ def plane_reference(grid: CellGrid, mean: np.ndarray, weight: np.ndarray, radius
         rms[dst] = np.sqrt(sse / S0 * cnt / np.maximum(cnt - 3, 1))
     val[dst] = x[:, 0]
     grad[dst] = x[:, 1:2] * e1[dst] + x[:, 2:3] * e2[dst]
-    return val, grad, rms
+    if not leverage:
+        return val, grad, rms
+    # var(value at the cell) = s^2 (A^-1)_00 = s^2 cof_00 / det A; a mean of the same cells: s^2 / S0
+    det = np.linalg.det(A)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a00 = (A[:, 1, 1] * A[:, 2, 2] - A[:, 1, 2] * A[:, 2, 1]) / det
+        lev[dst] = np.where(ok, np.sqrt(np.maximum(S0 * a00, 1.0)), np.nan)
+    return val, grad, rms, lev
 
 
 def robust_sigma(r: np.ndarray) -> float:
@@ -200,13 +212,16 @@ def near(grid: CellGrid, mask: np.ndarray, dist_m: float) -> np.ndarray:
 def detect(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray, cell_mean: np.ndarray,
            cell_std: np.ndarray, cell_n: np.ndarray, *, radius_m: float, bin_m: float, reg_m: float = 0.0,
            z_min: float = 5.0, min_bins: int = 3, min_cell_points: int = 5, iterations: int = 3,
-           smooth: np.ndarray | None = None, coarse_m: float | None = None):
+           smooth: np.ndarray | None = None, coarse_m: float | None = None, leverage: bool = False):
     """Detections (list of :class:`Detection`, most confident first) and the map-level numbers
     ``{sigma_ref_m, sigma_point_m, damaged_mask}`` (the cells left out of the planes); see the module
     docstring. ``idx`` the points' cells, ``good`` the points within incidence and range, ``cell_*`` the
     cells' statistics of those points; ``smooth`` the cells tested (:func:`smooth_cells`; None: all);
     ``coarse_m`` the radius of the first, median, reference (default ``4 radius_m``: a lost panel wider
-    than the swath and longer than the plane's disc must not become its own reference)."""
+    than the swath and longer than the plane's disc must not become its own reference); ``leverage``: the
+    reference's error at a cell is its neighbours' scatter times the plane's leverage there
+    (:func:`plane_reference`), so a one-sided neighbourhood (a strip's end, the region's edge, a swath's
+    edge) needs a deeper residual."""
     coarse_m = 4.0 * radius_m if coarse_m is None else coarse_m
     usable = np.isfinite(cell_mean) & (cell_n >= min_cell_points)
     if smooth is not None:
@@ -215,16 +230,20 @@ def detect(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray,
     weight = usable.astype(float)
     ref = median_reference(grid, mean, weight, coarse_m)
     local = np.full(grid.n, np.nan)
+    lev = np.ones(grid.n)
     for it in range(iterations + 1):
         if it:
-            ref, grad, local = plane_reference(grid, mean, weight, radius_m)
+            ref, grad, local, lev = plane_reference(grid, mean, weight, radius_m, leverage=True)
             wide = np.isfinite(mean) & ~np.isfinite(ref)  # inside damage wider than the disc: the wide plane
             if wide.any():
-                ref2, grad2, local2 = plane_reference(grid, mean, weight, coarse_m, at=wide)
-                ref[wide], grad[wide], local[wide] = ref2[wide], grad2[wide], local2[wide]
+                ref2, grad2, local2, lev2 = plane_reference(grid, mean, weight, coarse_m, at=wide, leverage=True)
+                ref[wide], grad[wide], local[wide], lev[wide] = ref2[wide], grad2[wide], local2[wide], lev2[wide]
+            if not leverage:
+                lev = np.ones(grid.n)
         r = mean - ref
         sigma_ref = robust_sigma(r[weight > 0])
-        s_ref = np.fmax(local, sigma_ref)  # the reference's error: its neighbours' scatter, at least the map's
+        # the reference's error: its neighbours' scatter, at least the map's (times the plane's leverage)
+        s_ref = np.fmax(local, sigma_ref) * lev
         with np.errstate(invalid="ignore"):
             lod = Z95 * np.sqrt(cell_std**2 / np.maximum(cell_n, 1) + s_ref**2) + reg_m
             damaged = np.abs(r) > lod

@@ -20,6 +20,7 @@ from evnav.inspection.cells import SAMPLES_PER_CELL, CellGrid, cell_grid, pack, 
 from evnav.inspection.detect import CREASE_DEG, Detection, detect, merge, near, plane_reference, smooth_cells, step_cells
 from evnav.inspection.near import NearWindow, register_near_features
 from evnav.inspection.placement import PlacedPoints, ProfilePlacer
+from evnav.inspection.relief import context_cells, drop_relief_bumps
 from evnav.inspection.strips import StripCorrection, register_strips, step_rms, strip_labels
 from evnav.inspection.surface_map import CellMap, Gap, cell_map, gaps, good_points, point_cells
 from evnav.messages import LaserProfile, NavState
@@ -70,6 +71,9 @@ class InspectionParams:
     near_clear_m: float = 0.005
     near_max_shift_m: float = 0.035
     near_min_edge_m: float = 0.02
+    reference_leverage: bool = False
+    relief_reach_m: float = 0.0
+    relief_frac: float = 0.7
 
 
 @dataclass
@@ -175,6 +179,10 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
     sure = good & (pts.sigma_n <= p.max_pose_sigma_m)
     found, info = find_damage(grid, pts, idx, sure, smooth, p, labels if p.detect_per_strip else None,
                               near_ok, reg_pt)
+    relief_dropped: list[Detection] = []
+    if p.relief_reach_m > 0 and found:  # a raised feature moved by the pose error (relief.py)
+        ctx = context_cells(model, grid, p.relief_reach_m + grid.size_m)
+        found, relief_dropped = drop_relief_bumps(found, grid, ctx, p.relief_reach_m, p.relief_frac)
     # as-built: a local plane of the cell means over asbuilt_radius (a low-pass without the bias a
     # plain mean has at a swath's edge on a sloping field), the damaged cells left out
     w = (np.isfinite(cm.mean_dev) & (cm.good >= 5)).astype(float)
@@ -195,6 +203,8 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
         "point_sigma_mm": info.get("sigma_point_m", float("nan")) * 1e3,
         "tested_area_m2": float(grid.area_m2[info.pop("tested_cells")].sum()),
     }
+    if p.relief_reach_m > 0:
+        summary["relief_dropped_n"] = len(relief_dropped)
     if p.near_register:
         summary.update(near_windows_n=len(windows), near_registered_n=int(sum(w.observed > 0 for w in windows)))
     if strips:
@@ -257,7 +267,8 @@ def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.nda
         cs = cell_map(grid, pts, idx, m, p.min_density_per_mm2)
         sm = tested(m)
         f, inf = detect(grid, pts, idx, m, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
-                        bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=sm)
+                        bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=sm,
+                        leverage=p.reference_leverage)
         inf["tested_cells"] = sm
         return f, inf
 
