@@ -11,6 +11,9 @@ Then a cause per false alarm, the first of (numbers in ``classify``): ``feature`
 or step cell), ``edge`` (within 30 mm of the region box's edge), ``strip end`` (its points within 5 s of
 their strip's start or end, or on a pivot), ``seam`` (points from two strips), ``other``.
 
+With ``--relief-reach-mm`` (50, 0.7 of the height: ``--relief-frac``), how many false alarms and true positives
+:mod:`evnav.inspection.relief`'s rule drops (a filter on the detections: the same as in the product).
+
 Usage: ``python benchmarks/falarm_classify.py /work/wt/runs19/sp10/runs/s00*``.
 """
 
@@ -55,13 +58,16 @@ def classify(r: dict) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path)
+    ap.add_argument("--relief-reach-mm", type=float, default=50.0, help="relief.py's rule on every detection")
+    ap.add_argument("--relief-frac", type=float, default=0.7)
     a = ap.parse_args()
     import h5py
 
-    from evnav.inspection.detect import CREASE_DEG, step_cells
+    from evnav.inspection.detect import CREASE_DEG, Detection, step_cells
     from evnav.inspection.factory import inspection_params, inspection_region
     from evnav.inspection.placement import PlacedPoints
     from evnav.inspection.product import context_features, region_grid
+    from evnav.inspection.relief import context_cells, drop_relief_bumps
     from evnav.sim.build import build
     from evnav.sim.inspection_score import DET_COLUMNS, TRUTH_COLUMNS, match, read_csv
 
@@ -74,6 +80,9 @@ def main() -> None:
     feat_tree = cKDTree(np.vstack([g.centre_T[g.crease_deg > CREASE_DEG], context_features(setup.model, g, p)]))
     step_tree = cKDTree(g.centre_T[step_cells(g, p.step_min_m)])
     lo, hi = np.array(reg.box_min_T), np.array(reg.box_max_T)
+    reach = a.relief_reach_mm * 1e-3
+    ctx = context_cells(setup.model, g, reach + g.size_m)
+    relief_tp = relief_fa = n_tp = 0
     pieces = setup.path.pieces
     strips = [(a_, b_) for n, a_, b_ in pieces if n.startswith("strip ")]
     starts = np.array([s for s, _ in strips])
@@ -86,6 +95,14 @@ def main() -> None:
         tT = np.column_stack([tru[k] for k in ("x_T_m", "y_T_m", "z_T_m")])
         matched = {i for i, _ in match(dT, tT, tru["size_mm"])}
         fa = [i for i in range(len(dT)) if i not in matched]
+        # relief.py's rule on this run's detections (a filter after detection: the same as in the product)
+        found = [Detection(*dT[i], det["size_mm"][i], det["depth_mm"][i], det["confidence"][i],
+                           int(det["n_points"][i]), int(det["n_bins"][i])) for i in range(len(dT))]
+        _, dropped = drop_relief_bumps(found, g, ctx, reach, a.relief_frac)
+        gone = {i for i, d in enumerate(found) if d in dropped}
+        relief_tp += len(gone & matched)
+        relief_fa += len(gone - matched)
+        n_tp += len(matched)
         summ = json.loads((run / "summary.json").read_text())
         si = summ["inspection"]
         lod_mm = 1.96 * math.sqrt(si["point_sigma_mm"] ** 2 / 3 + si["reference_sigma_mm"] ** 2)
@@ -121,9 +138,12 @@ def main() -> None:
                  "pos_err_mm": round(float(np.linalg.norm(pe[j])) * 1e3, 1),
                  "sigma_mm": round(float(np.linalg.norm(ps[j])) * 1e3, 1),
                  "truth_mm": round(float(np.min(np.linalg.norm(tT - c, axis=1))) * 1e3, 1)}
+            r["relief_dropped"] = i in gone
             r["cause"] = classify(r)
             rows.append(r)
             print(json.dumps(r), flush=True)
+    print(f"\n# relief rule ({a.relief_reach_mm:g} mm, {a.relief_frac:g}): drops {relief_fa} of {len(rows)} false "
+          f"alarms and {relief_tp} of {n_tp} true positives")
     causes = {}
     for r in rows:
         causes.setdefault(r["cause"], []).append(r)
@@ -133,7 +153,8 @@ def main() -> None:
         print(f"{k}: {len(rs)}; runs {sorted({r['run'] for r in rs})}; |depth| median {np.median(d):.2f} mm; "
               f"size median {np.median([r['size_mm'] for r in rs]):.1f} mm; "
               f"depth/LoD median {np.median([r['depth_over_lod'] for r in rs]):.1f}; "
-              f"points median {np.median([r['n_points'] for r in rs]):.0f}")
+              f"points median {np.median([r['n_points'] for r in rs]):.0f}; "
+              f"relief drops {sum(r['relief_dropped'] for r in rs)}")
     for name, f in (("feature/step <= 40 mm", lambda r: min(r["feature_mm"], r["step_mm"]) <= FEATURE_MM),
                     ("edge <= 30 mm", lambda r: r["edge_mm"] <= EDGE_MM),
                     ("strip end <= 5 s or pivot", lambda r: r["on_pivot"] or min(r["from_start_s"], r["to_end_s"]) <= END_S),

@@ -653,6 +653,22 @@ class InspectionConfig(_Model):
         description="with near_register, a direction is corrected when a shift along it costs at least this much "
                     "edge of a 1 mm step [mm]",
     )
+    reference_leverage: StrictBool = Field(
+        False,
+        description="the reference's error at a cell is its neighbours' scatter times the neighbourhood plane's "
+                    "leverage there, so a one-sided neighbourhood (a strip's end, the region's edge) needs a deeper "
+                    "residual (docs/inspection.md sec. 5 step 2)",
+    )
+    relief_reach_mm: Float = Field(
+        50.0, ge=0.0, le=500.0,
+        description="a bump with the model's own relief of at least relief_frac of its height within this distance "
+                    "along the surface is a raised feature moved by the pose error and is dropped (0: off; "
+                    "docs/inspection.md sec. 5 step 6) [mm]",
+    )
+    relief_frac: Float = Field(
+        0.7, gt=0.0, le=10.0, json_schema_extra=EXPERT,
+        description="with relief_reach_mm, the share of a bump's height the model's relief must reach to explain it [-]",
+    )
 
     @model_validator(mode="after")
     def _range(self):

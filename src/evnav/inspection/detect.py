@@ -212,7 +212,8 @@ def near(grid: CellGrid, mask: np.ndarray, dist_m: float) -> np.ndarray:
 def detect(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray, cell_mean: np.ndarray,
            cell_std: np.ndarray, cell_n: np.ndarray, *, radius_m: float, bin_m: float, reg_m: float = 0.0,
            z_min: float = 5.0, min_bins: int = 3, min_cell_points: int = 5, iterations: int = 3,
-           smooth: np.ndarray | None = None, coarse_m: float | None = None, leverage: bool = False):
+           smooth: np.ndarray | None = None, coarse_m: float | None = None, leverage: bool = False,
+           veto=None):
     """Detections (list of :class:`Detection`, most confident first) and the map-level numbers
     ``{sigma_ref_m, sigma_point_m, damaged_mask}`` (the cells left out of the planes); see the module
     docstring. ``idx`` the points' cells, ``good`` the points within incidence and range, ``cell_*`` the
@@ -221,7 +222,8 @@ def detect(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray,
     than the swath and longer than the plane's disc must not become its own reference); ``leverage``: the
     reference's error at a cell is its neighbours' scatter times the plane's leverage there
     (:func:`plane_reference`), so a one-sided neighbourhood (a strip's end, the region's edge, a swath's
-    edge) needs a deeper residual."""
+    edge) needs a deeper residual; ``veto`` a function of the list of candidate detections returning those
+    kept, applied before the lip and piece merge (a dropped bump must not take a crater beside it as its lip)."""
     coarse_m = 4.0 * radius_m if coarse_m is None else coarse_m
     usable = np.isfinite(cell_mean) & (cell_n >= min_cell_points)
     if smooth is not None:
@@ -233,13 +235,14 @@ def detect(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray,
     lev = np.ones(grid.n)
     for it in range(iterations + 1):
         if it:
-            ref, grad, local, lev = plane_reference(grid, mean, weight, radius_m, leverage=True)
+            ref, grad, local, *lv = plane_reference(grid, mean, weight, radius_m, leverage=leverage)
+            lev = lv[0] if leverage else lev
             wide = np.isfinite(mean) & ~np.isfinite(ref)  # inside damage wider than the disc: the wide plane
             if wide.any():
-                ref2, grad2, local2, lev2 = plane_reference(grid, mean, weight, coarse_m, at=wide, leverage=True)
-                ref[wide], grad[wide], local[wide], lev[wide] = ref2[wide], grad2[wide], local2[wide], lev2[wide]
-            if not leverage:
-                lev = np.ones(grid.n)
+                ref2, grad2, local2, *lv2 = plane_reference(grid, mean, weight, coarse_m, at=wide, leverage=leverage)
+                ref[wide], grad[wide], local[wide] = ref2[wide], grad2[wide], local2[wide]
+                if leverage:
+                    lev[wide] = lv2[0][wide]
         r = mean - ref
         sigma_ref = robust_sigma(r[weight > 0])
         # the reference's error: its neighbours' scatter, at least the map's (times the plane's leverage)
@@ -291,7 +294,7 @@ def detect(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray,
             d = _describe(comp, n, mu, s2_pt, pos, bin_m, s_bref, reg_m)
             if d is not None and d[1] >= z_min:
                 out.append(d[0])
-    return merge(out), info
+    return merge(out if veto is None else veto(out)), info
 
 
 def merge(found: list[Detection]) -> list[Detection]:

@@ -72,7 +72,7 @@ class InspectionParams:
     near_max_shift_m: float = 0.035
     near_min_edge_m: float = 0.02
     reference_leverage: bool = False
-    relief_reach_m: float = 0.0
+    relief_reach_m: float = 0.05
     relief_frac: float = 0.7
 
 
@@ -177,12 +177,17 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
     cm = cell_map(grid, pts, idx, good, p.min_density_per_mm2)
     # damage is sought with the points placed well enough along the normal (not a converging start)
     sure = good & (pts.sigma_n <= p.max_pose_sigma_m)
-    found, info = find_damage(grid, pts, idx, sure, smooth, p, labels if p.detect_per_strip else None,
-                              near_ok, reg_pt)
     relief_dropped: list[Detection] = []
-    if p.relief_reach_m > 0 and found:  # a raised feature moved by the pose error (relief.py)
+    veto = None
+    if p.relief_reach_m > 0 and grid.n:  # a raised feature moved by the pose error (relief.py)
         ctx = context_cells(model, grid, p.relief_reach_m + grid.size_m)
-        found, relief_dropped = drop_relief_bumps(found, grid, ctx, p.relief_reach_m, p.relief_frac)
+
+        def veto(cands: list[Detection]) -> list[Detection]:
+            kept, dropped = drop_relief_bumps(cands, grid, ctx, p.relief_reach_m, p.relief_frac)
+            relief_dropped.extend(dropped)
+            return kept
+    found, info = find_damage(grid, pts, idx, sure, smooth, p, labels if p.detect_per_strip else None,
+                              near_ok, reg_pt, veto)
     # as-built: a local plane of the cell means over asbuilt_radius (a low-pass without the bias a
     # plain mean has at a swath's edge on a sloping field), the damaged cells left out
     w = (np.isfinite(cm.mean_dev) & (cm.good >= 5)).astype(float)
@@ -247,14 +252,15 @@ def raised_cells(model: ShapeModel, grid: CellGrid, height_m: float = 0.005, dep
 
 def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.ndarray, smooth: np.ndarray,
                 p: InspectionParams, labels: np.ndarray | None = None, near_ok: np.ndarray | None = None,
-                registered: np.ndarray | None = None) -> tuple[list[Detection], dict]:
+                registered: np.ndarray | None = None, veto=None) -> tuple[list[Detection], dict]:
     """Detections and :func:`detect`'s map-level numbers over the points ``sure``; with ``labels`` (each
     point's strip) each strip is tested against its own reference (its own pose error: the step between
     strips, which the registration leaves at 0.2-0.3 mm, never enters a plane or a bin) and the strips'
     detections are merged where their footprints overlap (:func:`evnav.inspection.detect.merge`). With
     ``near_ok`` (cells clear of the features by the registered mask) and ``registered`` (per point: placed
     relative to the features, :mod:`evnav.inspection.near`), a group's cells of ``near_ok`` whose points of
-    it are all registered are tested too; ``info["tested_cells"]`` the cells any group tested."""
+    it are all registered are tested too; ``info["tested_cells"]`` the cells any group tested; ``veto``
+    :func:`evnav.inspection.detect.detect`'s (each group's candidates before its merge)."""
     def tested(m: np.ndarray) -> np.ndarray:  # the cells the points m are tested in
         if near_ok is None:
             return smooth
@@ -268,7 +274,7 @@ def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.nda
         sm = tested(m)
         f, inf = detect(grid, pts, idx, m, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
                         bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=sm,
-                        leverage=p.reference_leverage)
+                        leverage=p.reference_leverage, veto=veto)
         inf["tested_cells"] = sm
         return f, inf
 

@@ -3,12 +3,13 @@
 A point truly on a feature that stands ``h`` above the skin (a 3 mm seam strip, a 6 mm bolt head on it, a
 handrail's foot or bar), placed by a pose that is off along the surface by more than the feature mask
 (docs/inspection.md sec. 5 step 4), lands on the skin beside it and reads as a bump of ``h``: on
-`survey-patch`'s ten seeds 32 of the 70 false alarms were such bumps 21-38 mm from a feature, 3.0-3.1 mm
+`survey-patch`'s ten seeds 25 of the 70 false alarms were such bumps 21-38 mm from a feature, 3.0-3.1 mm
 high beside the seam strips, 9.1-9.4 mm beside their bolts, 13-47 mm beside the rails, where the pose was
 22-41 mm off (docs/results.md sec. 15.10). A bump of height ``h`` with model surface standing at least
 ``frac h`` above its tangent plane within ``reach_m`` along it is dropped: onboard, the model only. A
 protrusion beside a feature of its height cannot be told from the feature itself; a dip (a crater) is
-never dropped.
+never dropped. Applied to the candidates before the lip rule (:func:`evnav.inspection.detect.merge`): a moved
+seam strip reads as a bump up to 100 mm long, and a crater within that of it would be taken as its lip.
 """
 
 from __future__ import annotations
