@@ -263,7 +263,7 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
         counts = cov.counts
         d = fill.get("cross_track_m", 0.0)
         if d > 0.0:  # step 5: the strips drifted apart, each boundary in turn
-            for sgn in (1.0, -1.0):
+            for sgn in (1.0, -1.0):  # even strips (named "strip k" above) one way, odd the other
                 moved = [(name, p + sgn * (-1.0) ** int(name.split()[1]) * d * wx, *rest)
                          for name, p, *rest in segments]
                 counts = np.minimum(counts, predict(build(moved)).counts)
