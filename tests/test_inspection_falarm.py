@@ -11,32 +11,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evnav.geometry.loading import subdivide
 from evnav.geometry.shape import ShapeModel
 from evnav.inspection.cells import cell_grid
 from evnav.inspection.detect import plane_reference
 from evnav.inspection.placement import PlacedPoints
 from evnav.inspection.product import InspectionParams, Region, build_product
 from evnav.sim.defects import crater_height
+from test_inspection_strips import _plate, _stepped_plate
 
 NOISE_M = 6e-5  # the rig's point noise along the normal
-
-
-def _plate(half: float = 0.3) -> ShapeModel:
-    v = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0.0]])
-    return subdivide(ShapeModel(v, [[0, 1, 2], [0, 2, 3]], name="plate"), 0.05)
-
-
-def _stepped_plate() -> ShapeModel:
-    """The plate with a seam strip 20 mm wide (x_T -0.01..0.01) 3 mm proud, its walls vertical."""
-    plate = _plate()
-    h, w, L = 0.003, 0.01, 0.3
-    v = np.array([[-w, -L, h], [w, -L, h], [w, L, h], [-w, L, h], [-w, -L, 0], [w, -L, 0], [w, L, 0], [-w, L, 0]])
-    f = np.array([[0, 1, 2], [0, 2, 3], [1, 5, 6], [1, 6, 2], [4, 0, 3], [4, 3, 7]])  # top, +x wall, -x wall
-    strip = subdivide(ShapeModel(v, f, name="seam"), 0.05)
-    nv = len(plate.vertices_T)
-    return ShapeModel(np.vstack([plate.vertices_T, strip.vertices_T]), np.vstack([plate.faces, strip.faces + nv]),
-                      name="stepped")
 
 
 def test_leverage_is_the_fits_standard_error_ratio():
