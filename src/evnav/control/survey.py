@@ -253,8 +253,9 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
         return _assemble(([a0] if a0 is not None else []) + list(strips), speed_mps)
 
     fills, patches, fill_time, fill_kg = [], [], 0.0, 0.0
+    whole = whole_kg = None  # the path of all segments and its propellant, once built
     if fill is not None:
-        base = build(segments)
+        base = whole = build(segments)
         def predict(path):
             return predict_coverage(model, path, footprint, fill["cells"], min_points=fill["min_points"],
                                     laser_rate_hz=fill["laser_rate_hz"], ray_step=fill["ray_step"])
@@ -278,11 +279,14 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
         if fills:
             whole = build(segments)
             fill_time = whole.duration_s - base.duration_s
-            fill_kg = kg_of(whole) - kg_of(base) if kg_of else float("nan")
+            whole_kg = kg_of(whole) if kg_of else float("nan")
+            fill_kg = whole_kg - kg_of(base) if kg_of else float("nan")
 
     if sortie_max_s is None and sortie_max_kg is None:
-        whole = build(segments)
-        sorties = [Sortie(1, [n for n, *_ in segments], whole, kg_of(whole) if kg_of else float("nan"))]
+        whole = build(segments) if whole is None else whole
+        if whole_kg is None:
+            whole_kg = kg_of(whole) if kg_of else float("nan")
+        sorties = [Sortie(1, [n for n, *_ in segments], whole, whole_kg)]
     else:
         try:
             sorties = split_sorties(segments, build, kg_of, max_s=sortie_max_s, max_kg=sortie_max_kg)
