@@ -262,6 +262,26 @@ def _damage(spec):
     return parse_config({"damage": spec}).damage
 
 
+def test_population_seeded_by_the_run():
+    """``seed: run``: the same run seed draws the same population, another run seed another one; a
+    population's own seed ignores the run's."""
+    plate = _plate(0.5)
+    spec = {"box_min_T": [-0.4, -0.4, -0.1], "box_max_T": [0.4, 0.4, 0.1], "density_per_m2": 60,
+            "d_min_mm": 3, "d_max_mm": 10, "depth_ratio": [0.2, 0.3], "seed": "run"}
+
+    def centres(seed, run_seed):
+        _, placed = damage_from_config(_damage({"populations": [{**spec, "seed": seed}]}), plate, plate, run_seed)
+        return np.array([d.centre_T for d in placed])
+
+    a, b, c = centres("run", 1), centres("run", 1), centres("run", 2)
+    assert len(a) > 10 and np.array_equal(a, b)
+    assert len(a) != len(c) or not np.allclose(a, c)
+    assert np.array_equal(centres(5, 1), centres(5, 2))
+    for bad in (-1, "8", "runs", True):
+        with pytest.raises(ConfigError, match=r"damage\.populations\.0\.seed"):
+            _damage({"populations": [{**spec, "seed": bad}]})
+
+
 def test_bad_input_names_the_entry():
     plate = _plate()
     crater = {"kind": "crater", "centre_T": [0.0, 0.0, 0.0], "size_mm": 10, "depth_mm": 3}

@@ -142,6 +142,11 @@ def test_files_open_in_open3d_and_trimesh(scene, tmp_path):
     tm = trimesh.load(tmp_path / "coverage.ply", process=False)
     assert len(tm.faces) == 2 * res.grid.n
     assert tm.area == pytest.approx(res.grid.n * res.grid.size_m**2, rel=1e-6)
+    cell = tm.metadata["_ply_raw"]["vertex"]["data"][::4]  # four corners a cell
+    assert np.array_equal(cell["covered"].astype(bool), res.map.covered)
+    tested = cell["tested"].astype(bool)
+    assert np.array_equal(tested, res.tested) and tested.any()
+    assert res.grid.area_m2[tested].sum() == pytest.approx(res.summary["tested_area_m2"], rel=1e-12)
     cloud = o3d.io.read_point_cloud(str(tmp_path / "points.ply"))
     assert len(cloud.points) == res.points.n
     tc = trimesh.load(tmp_path / "points.ply")

@@ -15,7 +15,14 @@ import pytest
 from evnav.atomic import nan_to_null
 from evnav.sim.damage import write_truth
 from evnav.sim.defects import Defect
-from evnav.sim.inspection_score import TRUTH_COLUMNS, match, pod_by_size, read_csv, score_inspection
+from evnav.sim.inspection_score import (
+    TRUTH_COLUMNS,
+    defects_tested,
+    match,
+    pod_by_size,
+    read_csv,
+    score_inspection,
+)
 from evnav.sim.pooling import inspection_statistics
 
 AREA = 1.5  # [m^2]
@@ -143,6 +150,28 @@ def test_pooling_two_runs_equals_scoring_them_together():
     key = lambda b: (b["depth_min_mm"], b["d_min_mm"])  # noqa: E731
     assert sorted(p["pod_by_size"], key=key) == sorted(together["pod_by_size"], key=key)
     assert p["pod_curve"]["n"] == together["pod_curve"]["n"] and p["pod_curve"]["hits"] == together["pod_curve"]["hits"]
+
+
+def test_defects_in_the_tested_area_are_told_apart_and_pooled():
+    # a row of 5 mm cells along x at y = 0.1, z = 1; the first half tested, the rest masked
+    cells = np.column_stack([np.arange(0.0, 1.2, 0.005), np.full(240, 0.1), np.ones(240)])
+    tested_cells = cells[:, 0] < 0.5
+    t = _truth()  # x = 0, 0.2 ... 1.0: three in the tested half
+    c = np.column_stack([t["x_T_m"], t["y_T_m"], t["z_T_m"]])
+    flags = defects_tested(c + [0.002, 0.002, 0.0], cells, 0.005, tested_cells)
+    assert flags.tolist() == [True, True, True, False, False, False]
+    assert not defects_tested(c + [0.0, 0.02, 0.0], cells, 0.005, tested_cells).any()  # no cell within 5 mm
+    d = _dets(t, keep=[0, 3])  # one found in each half
+    s = score_inspection(d, t, AREA, tested=flags)
+    assert [m["tested"] for m in s["missed"]] == [True, True, False, False]
+    b = {(x["depth_min_mm"], x["d_min_mm"]): x for x in s["pod_by_size"]}
+    assert (b[0.0, 2.0]["n_tested"], b[0.0, 2.0]["detected_tested"]) == (1, 1)  # the 2 mm crater at x = 0
+    assert (b[0.0, 20.0]["n_tested"], b[0.0, 20.0]["detected_tested"], b[0.0, 20.0]["detected"]) == (0, 0, 1)
+    assert sum(x["n_tested"] for x in s["pod_by_size"] if x["depth_min_mm"] == 0.0) == 3
+    p = inspection_statistics([json.loads(json.dumps(nan_to_null(s)))] * 2)
+    assert sum(x["detected_tested"] for x in p["pod_by_size"] if x["depth_min_mm"] == 0.0) == 2
+    with pytest.raises(ValueError, match="5 tested flags for 6 defects"):
+        score_inspection(d, t, AREA, tested=flags[:5])
 
 
 def test_a_campaign_pools_the_scores_and_keeps_the_per_defect_lists_out_of_its_csv():

@@ -903,7 +903,17 @@ class PopulationConfig(_Model):
     depth_ratio: tuple[Float, Float] = Field(
         (0.2, 0.5), description="depth (or height) / diameter, drawn uniformly in [low, high] [-]"
     )
-    seed: Int = Field(0, ge=0, description="this population's own random seed [-]")
+    seed: Int | Literal["run"] = Field(
+        0, description="this population's own random seed, or run: drawn from the run's seed, a new population "
+                       "for every seed of a campaign (independent defects for a POD study) [-]",
+    )
+
+    @field_validator("seed", mode="before")
+    @classmethod
+    def _seed(cls, v):
+        if v != "run" and not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+            raise ValueError(f"seed {v!r} must be a non-negative integer or run")
+        return v
 
     @field_validator("d_min_mm", "d_max_mm")
     @classmethod

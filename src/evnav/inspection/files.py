@@ -48,13 +48,14 @@ def coverage_colours(covered: np.ndarray, good: np.ndarray) -> np.ndarray:
 
 def write_coverage_ply(path, result) -> Path:
     """Each cell a square of the cell's edge in its tangent plane (two triangles, four vertices carrying
-    the cell's ``covered``, ``density_per_mm2``, ``deviation_mm``, ``asbuilt_mm``, ``count``)."""
+    the cell's ``covered``, ``tested`` (damage sought there: outside the masks around the model's features),
+    ``density_per_mm2``, ``deviation_mm``, ``asbuilt_mm``, ``count``)."""
     g, m = result.grid, result.map
     e1, e2 = tangent_basis(g.normal_T)
     h = 0.5 * g.size_m
     corners = np.stack([g.centre_T + h * (a * e1 + b * e2) for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))], 1)
     dt = [("x", "f8"), ("y", "f8"), ("z", "f8"), ("nx", "f4"), ("ny", "f4"), ("nz", "f4"), ("red", "u1"),
-          ("green", "u1"), ("blue", "u1"), ("covered", "u1"), ("density_per_mm2", "f4"), ("deviation_mm", "f4"),
+          ("green", "u1"), ("blue", "u1"), ("covered", "u1"), ("tested", "u1"), ("density_per_mm2", "f4"), ("deviation_mm", "f4"),
           ("asbuilt_mm", "f4"), ("count", "i4")]
     v = np.zeros((g.n, 4), dtype=dt)
     for k, name in enumerate("xyz"):
@@ -64,6 +65,7 @@ def write_coverage_ply(path, result) -> Path:
     for k, name in enumerate(("red", "green", "blue")):
         v[name] = rgb[:, None, k]
     v["covered"] = m.covered[:, None]
+    v["tested"] = (np.zeros(g.n, bool) if result.tested is None else result.tested)[:, None]
     v["density_per_mm2"] = m.density_per_mm2[:, None]
     v["deviation_mm"] = np.nan_to_num(m.mean_dev * 1e3, nan=0.0)[:, None]
     v["asbuilt_mm"] = np.nan_to_num(result.asbuilt_m * 1e3, nan=0.0)[:, None]

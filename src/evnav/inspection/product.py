@@ -90,6 +90,7 @@ class InspectionResult:
     summary: dict = field(default_factory=dict)
     strips: list[StripCorrection] = field(default_factory=list)
     near_windows: list[NearWindow] = field(default_factory=list)
+    tested: np.ndarray | None = None  # per cell: damage was sought there (outside the masks of find_damage)
     # per point: residual_m, s_ref_pt_m (NaN: untested), idx, good, sure; per cell: smooth (diagnostics)
     detail: dict = field(default_factory=dict)
 
@@ -195,6 +196,7 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
     asb = plane_reference(grid, cm.mean_dev, w, p.asbuilt_radius_m)[0]
     holes = gaps(grid, cm.covered, p.gap_min_m2)
     area = float(grid.area_m2.sum())
+    tested = info.pop("tested_cells")
     summary = {
         "region_area_m2": area,
         "coverage_pct": 100.0 * float(grid.area_m2[cm.covered].sum()) / area if area > 0 else 0.0,
@@ -206,7 +208,7 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
         "profiles_unplaced": profiles_unplaced,
         "reference_sigma_mm": info["sigma_ref_m"] * 1e3,
         "point_sigma_mm": info.get("sigma_point_m", float("nan")) * 1e3,
-        "tested_area_m2": float(grid.area_m2[info.pop("tested_cells")].sum()),
+        "tested_area_m2": float(grid.area_m2[tested].sum()),
     }
     if p.relief_reach_m > 0:
         summary["relief_dropped_n"] = len(relief_dropped)
@@ -220,7 +222,7 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
     if keep_detail:  # two floats a point more (200 MB on a survey's 12 million points): diagnostics only
         detail = {k: info[k] for k in ("residual_m", "s_ref_pt_m")}
         detail.update(idx=idx, good=good, sure=sure, smooth=smooth)
-    return InspectionResult(grid, cm, asb, holes, found, pts, summary, strips, windows, detail)
+    return InspectionResult(grid, cm, asb, holes, found, pts, summary, strips, windows, tested, detail)
 
 
 def context_features(model: ShapeModel, grid: CellGrid, p: InspectionParams) -> np.ndarray:

@@ -209,7 +209,7 @@ def world_target(cfg: ScenarioConfig, rng_target: np.random.Generator):
     """``(model, as-built surface, builtin, damage)``: the shape model and the world's surface with its
     damage (the same for every run of a seed, every sortie of a survey)."""
     model, surface, builtin = target_models(cfg, rng_target)
-    surface, damage = damage_from_config(cfg.damage, model, surface)
+    surface, damage = damage_from_config(cfg.damage, model, surface, cfg.seed)
     return model, surface, builtin, damage
 
 

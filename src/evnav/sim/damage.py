@@ -66,7 +66,7 @@ class Population:
     d_max_m: float
     exponent: float
     depth_ratio: tuple[float, float]
-    seed: int
+    seed: int | np.random.SeedSequence
     source: str = ""
 
 
@@ -371,9 +371,17 @@ def damage_summary(defects: list[Defect]) -> dict:
     return {"defects_n": len(defects), "by_kind": kinds}
 
 
-def damage_from_config(cfg: DamageConfig, model: ShapeModel, surface: ShapeModel) -> tuple[ShapeModel, list[Defect]]:
+def population_seed(seed: int | str, run_seed: int, j: int) -> int | np.random.SeedSequence:
+    """Population ``j``'s seed: its own, or for ``"run"`` a stream of the run's seed of its own (spawn key
+    ``(0xDA, j)``: apart from the run's other streams, :func:`evnav.sim.build.random_streams`)."""
+    return np.random.SeedSequence(run_seed, spawn_key=(0xDA, j)) if seed == "run" else int(seed)
+
+
+def damage_from_config(cfg: DamageConfig, model: ShapeModel, surface: ShapeModel,
+                       run_seed: int = 0) -> tuple[ShapeModel, list[Defect]]:
     """The damaged as-built surface and the truth list from a scenario's ``damage`` section
-    (``surface`` itself and ``[]`` when it has none)."""
+    (``surface`` itself and ``[]`` when it has none); ``run_seed`` seeds the populations whose seed is
+    ``"run"``."""
     if not cfg.defects and not cfg.populations:
         return surface, []
     placed = []
@@ -389,7 +397,8 @@ def damage_from_config(cfg: DamageConfig, model: ShapeModel, surface: ShapeModel
         pop = Population(p.kind, np.array(p.box_min_T), np.array(p.box_max_T),
                          None if p.normal_T is None else np.array(p.normal_T) / np.linalg.norm(p.normal_T),
                          math.radians(p.cone_deg), p.density_per_m2, p.d_min_mm * 1e-3, p.d_max_mm * 1e-3,
-                         p.exponent, tuple(p.depth_ratio), p.seed, source=f"damage.populations.{j}")
+                         p.exponent, tuple(p.depth_ratio), population_seed(p.seed, run_seed, j),
+                         source=f"damage.populations.{j}")
         draws.append(population_draw(model, pop))
     step = cfg.step_edge_mm * 1e-3
     est = estimate_new_faces(placed, cfg.vertices_across, step) + sum(

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
 
 from evnav.sim.pod import pod_curve
 
@@ -134,9 +135,12 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if x.size else float("nan")
 
 
-def pod_by_size(size_mm, depth_mm, detected, *, edges=SIZE_EDGES_MM, classes=DEPTH_CLASSES_MM) -> list[dict]:
+def pod_by_size(size_mm, depth_mm, detected, tested=None, *, edges=SIZE_EDGES_MM,
+                classes=DEPTH_CLASSES_MM) -> list[dict]:
     """``[{d_min_mm, d_max_mm, depth_min_mm, n, detected}]``: for each depth class (``|depth| >=
-    depth_min_mm``; a hole counts as deep) the size bins ``[d_min, d_max)`` holding defects."""
+    depth_min_mm``; a hole counts as deep) the size bins ``[d_min, d_max)`` holding defects; with
+    ``tested`` (a flag per defect: :func:`defects_tested`) also ``n_tested, detected_tested``, the
+    defects of the bin whose centre lies where the product sought damage."""
     size, depth, hit = np.asarray(size_mm, float), np.abs(np.asarray(depth_mm, float)), np.asarray(detected, bool)
     deep = np.where(np.isnan(depth), np.inf, depth)
     out = []
@@ -145,13 +149,32 @@ def pod_by_size(size_mm, depth_mm, detected, *, edges=SIZE_EDGES_MM, classes=DEP
         for lo, hi in zip(edges[:-1], edges[1:]):
             m = cls & (size >= lo) & (size < hi)
             if m.any():
-                out.append({"d_min_mm": float(lo), "d_max_mm": float(hi), "depth_min_mm": float(dmin),
-                            "n": int(m.sum()), "detected": int(hit[m].sum())})
+                b = {"d_min_mm": float(lo), "d_max_mm": float(hi), "depth_min_mm": float(dmin),
+                     "n": int(m.sum()), "detected": int(hit[m].sum())}
+                if tested is not None:
+                    mt = m & np.asarray(tested, bool)
+                    b.update(n_tested=int(mt.sum()), detected_tested=int(hit[mt].sum()))
+                out.append(b)
+    return out
+
+
+def defects_tested(centres_T, cell_centres_T, cell_m: float, tested_cells) -> np.ndarray:
+    """Per defect centre ``centres_T`` (N, 3) [m]: whether the nearest of the product's cells (centres
+    ``cell_centres_T`` (M, 3) [m], edge ``cell_m`` [m]) lies within a cell edge and was tested
+    (``tested_cells`` (M,): outside the product's masks around the model's features and steps)."""
+    c = np.asarray(centres_T, float).reshape(-1, 3)
+    cells = np.asarray(cell_centres_T, float).reshape(-1, 3)
+    if not c.shape[0] or not cells.shape[0]:
+        return np.zeros(c.shape[0], bool)
+    d, i = cKDTree(cells).query(c, distance_upper_bound=cell_m)
+    ok = np.isfinite(d)
+    out = np.zeros(c.shape[0], bool)
+    out[ok] = np.asarray(tested_cells, bool)[i[ok]]
     return out
 
 
 def score_inspection(detections, truth, region_area_m2: float, asbuilt_est_m=None, asbuilt_true_m=None, *,
-                     gate_size_frac: float = GATE_SIZE_FRAC, gate_min_mm: float = GATE_MIN_MM,
+                     tested=None, gate_size_frac: float = GATE_SIZE_FRAC, gate_min_mm: float = GATE_MIN_MM,
                      depth_class_mm: float = DEPTH_CLASSES_MM[1]) -> dict:
     """The summary's ``inspection`` scoring keys (docs/inspection-scoring.md):
     ``true_positives``, ``missed`` (the missed defects listed: kind, centre, size, depth),
@@ -162,7 +185,9 @@ def score_inspection(detections, truth, region_area_m2: float, asbuilt_est_m=Non
 
     ``detections``, ``truth``: see :func:`_columns` (``truth`` may be a list of ``Defect``);
     ``region_area_m2`` [m^2] > 0; ``asbuilt_est_m``, ``asbuilt_true_m`` [m]: the deviation at the
-    covered cells (equal shapes; NaN cells skipped; None: no as-built score)."""
+    covered cells (equal shapes; NaN cells skipped; None: no as-built score); ``tested``: a flag per
+    defect, its centre where the product sought damage (:func:`defects_tested`), which ``missed``,
+    ``pod_by_size`` and ``score_sums`` then carry (None: left out)."""
     if not (isinstance(region_area_m2, (int, float)) and math.isfinite(region_area_m2) and region_area_m2 > 0.0):
         raise ValueError(f"inspection score: region_area_m2={region_area_m2!r} must be positive")
     if not isinstance(truth, dict) and len(truth) and hasattr(truth[0], "centre_T"):
@@ -191,6 +216,12 @@ def score_inspection(detections, truth, region_area_m2: float, asbuilt_est_m=Non
     missed = [{"kind": str(tru["kind"][j]), "x_T_m": float(tru["x_T_m"][j]), "y_T_m": float(tru["y_T_m"][j]),
                "z_T_m": float(tru["z_T_m"][j]), "size_mm": float(tru["size_mm"][j]),
                "depth_mm": float(tru["depth_mm"][j])} for j in np.flatnonzero(~hit)]
+    if tested is not None:
+        tested = np.asarray(tested, bool).reshape(-1)
+        if tested.shape != hit.shape:
+            raise ValueError(f"inspection score: {tested.size} tested flags for {hit.size} defects")
+        for m, j in zip(missed, np.flatnonzero(~hit)):
+            m["tested"] = bool(tested[j])
     deep = np.abs(np.where(np.isnan(tru["depth_mm"]), np.inf, tru["depth_mm"])) >= depth_class_mm
     return {
         "true_positives": int(hit.sum()),
@@ -201,12 +232,12 @@ def score_inspection(detections, truth, region_area_m2: float, asbuilt_est_m=Non
         "depth_err_rms_mm": _rms(dd),
         "position_err_rms_mm": _rms(pos_err),
         "asbuilt_err_rms_mm": _rms(ab),
-        "pod_by_size": pod_by_size(tru["size_mm"], tru["depth_mm"], hit),
+        "pod_by_size": pod_by_size(tru["size_mm"], tru["depth_mm"], hit, tested),
         "pod_curve": {"depth_min_mm": float(depth_class_mm), **pod_curve(tru["size_mm"][deep], hit[deep])},
         "score_sums": {"region_area_m2": float(region_area_m2), "false_alarms_n": n_fa,
                        "depth_sq_mm2": float(np.sum(dd**2)), "depth_n": int(dd.size),
                        "position_sq_mm2": float(np.sum(pos_err**2)), "position_n": int(pos_err.size),
                        "asbuilt_sq_mm2": float(np.sum(ab**2)), "asbuilt_n": int(ab.size),
                        "size_mm": tru["size_mm"].tolist(), "depth_mm": tru["depth_mm"].tolist(),
-                       "detected": hit.tolist()},
+                       "detected": hit.tolist(), **({} if tested is None else {"tested": tested.tolist()})},
     }

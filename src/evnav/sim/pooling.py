@@ -134,13 +134,17 @@ def inspection_statistics(inspections: list[dict]) -> dict:
         n = sum(s[f"{key}_n"] for s in sums)
         return float(np.sqrt(sum(_num(s[f"{key}_sq_mm2"]) for s in sums) / n)) if n else float("nan")
 
+    with_tested = bool(inspections) and all("tested" in s for s in sums)
     bins: dict[tuple, list[int]] = {}
     for x in inspections:
         for b in x["pod_by_size"]:
             k = (b["d_min_mm"], b["d_max_mm"], b["depth_min_mm"])
-            c = bins.setdefault(k, [0, 0])
+            c = bins.setdefault(k, [0, 0, 0, 0])
             c[0] += b["n"]
             c[1] += b["detected"]
+            if with_tested:
+                c[2] += b["n_tested"]
+                c[3] += b["detected_tested"]
     dmin = _num(inspections[0]["pod_curve"]["depth_min_mm"]) if inspections else 0.0
     size = np.array([_num(v) for s in sums for v in s["size_mm"]])
     depth = np.abs(np.array([_num(v) for s in sums for v in s["depth_mm"]]))
@@ -150,6 +154,7 @@ def inspection_statistics(inspections: list[dict]) -> dict:
             "missed_n": int((~hit).sum()), "false_alarms_n": fa, "region_area_m2": area,
             "false_alarms_per_m2": fa / area if area > 0 else float("nan"), "depth_err_rms_mm": rms("depth"),
             "position_err_rms_mm": rms("position"), "asbuilt_err_rms_mm": rms("asbuilt"),
-            "pod_by_size": [{"d_min_mm": k[0], "d_max_mm": k[1], "depth_min_mm": k[2], "n": c[0], "detected": c[1]}
+            "pod_by_size": [{"d_min_mm": k[0], "d_max_mm": k[1], "depth_min_mm": k[2], "n": c[0], "detected": c[1],
+                             **({"n_tested": c[2], "detected_tested": c[3]} if with_tested else {})}
                             for k, c in sorted(bins.items(), key=lambda kv: (kv[0][2], kv[0][0]))],
             "pod_curve": {"depth_min_mm": dmin, **pod_curve(size[deep], hit[deep])}}

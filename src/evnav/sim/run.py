@@ -190,8 +190,11 @@ def score(res, asbuilt, damage) -> dict:
     against the damage truth, the as-built map against the true smooth deviation at covered cells."""
     import numpy as np
 
-    from evnav.sim.inspection_score import asbuilt_truth, score_inspection
+    from evnav.sim.inspection_score import asbuilt_truth, defects_tested, score_inspection
 
     cov = res.map.covered & np.isfinite(res.asbuilt_m)
     true_m = asbuilt_truth(asbuilt, res.grid.centre_T[cov], res.grid.normal_T[cov], damage)
-    return score_inspection(res.detections, damage, float(res.grid.area_m2.sum()), res.asbuilt_m[cov], true_m)
+    tested = None if res.tested is None else defects_tested(
+        [d.centre_T for d in damage], res.grid.centre_T, res.grid.size_m, res.tested)
+    return score_inspection(res.detections, damage, float(res.grid.area_m2.sum()), res.asbuilt_m[cov], true_m,
+                            tested=tested)
