@@ -215,7 +215,7 @@ def _draw(path, result, layers, missed_T, title):
                            aspect=8 if cat else 14)
         bar.ax.tick_params(labelsize=8)
         if cat:
-            bar.set_ticks([0, 1, 2], labels=["unseen", "sparse", "covered"])
+            bar.set_ticks([0, 1, 2, 3], labels=["unseen", "sparse", "covered,\nnot tested", "covered,\ntested"])
         else:
             bar.set_label(bar_label, fontsize=8)
     axes[-1, 0].set_xlabel(m.labels[0], fontsize=8)
@@ -248,15 +248,18 @@ def write_product(result, folder, truth=None, plots: bool = True) -> None:
         return
     missed = missed_truth(result, truth) if truth else None
     m = result.map
-    state = np.where(m.covered, 2.0, np.where(m.good > 0, 1.0, 0.0))
+    tested = np.ones(result.grid.n, bool) if result.tested is None else result.tested
+    state = np.where(m.covered, np.where(tested, 3.0, 2.0), np.where(m.good > 0, 1.0, 0.0))
     from matplotlib.colors import ListedColormap
 
-    cov = ListedColormap(["#969696", "#f0961e", "#28aa3c"])
+    cov = ListedColormap(["#969696", "#f0961e", "#a6dba0", "#1b7837"])
     s = result.summary
     dens = m.density_per_mm2
+    tested_pct = 100.0 * float(result.grid.area_m2[m.covered & tested].sum()) / max(s["region_area_m2"], 1e-12)
     _draw(folder / "coverage.png", result,
           [(f"coverage: grey unseen, orange too sparse, green covered ({s['coverage_pct']:.1f} % of "
-            f"{s['region_area_m2']:.3g} m², {s['gaps_n']} gaps)", state, cov, -0.5, 2.5, "coverage"),
+            f"{s['region_area_m2']:.3g} m², {s['gaps_n']} gaps); dark green tested for damage ({tested_pct:.1f} %), "
+            f"pale green not (beside the model's features)", state, cov, -0.5, 3.5, "coverage"),
            ("point density of the usable points", dens, "viridis", 0.0,
             max(1.0, float(np.nanpercentile(dens, 99)) if np.isfinite(dens).any() else 1.0), "density [points/mm²]")],
           missed, "coverage")
