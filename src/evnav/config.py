@@ -669,6 +669,11 @@ class InspectionConfig(_Model):
         0.7, gt=0.0, le=10.0, json_schema_extra=EXPERT,
         description="with relief_reach_mm, the share of a bump's height the model's relief must reach to explain it [-]",
     )
+    report_depth_min_mm: Float = Field(
+        0.3, ge=0.0, le=100.0,
+        description="the decision threshold: a detection shallower (a bump: lower) than this is not reported; a hole "
+                    "always is (0: off; docs/inspection.md sec. 5 step 7, docs/results.md sec. 15.13) [mm]",
+    )
 
     @model_validator(mode="after")
     def _range(self):

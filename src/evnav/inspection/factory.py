@@ -50,7 +50,7 @@ def inspection_params(cfg, rig_range_m: tuple[float, float]) -> InspectionParams
         near_window_s=cfg.near_window_s, near_clear_m=cfg.near_clear_mm * 1e-3,
         near_max_shift_m=cfg.near_max_shift_mm * 1e-3, near_min_edge_m=cfg.near_min_edge_mm * 1e-3,
         reference_leverage=cfg.reference_leverage, relief_reach_m=cfg.relief_reach_mm * 1e-3,
-        relief_frac=cfg.relief_frac,
+        relief_frac=cfg.relief_frac, report_depth_min_m=cfg.report_depth_min_mm * 1e-3,
     )
     return params
 

@@ -74,6 +74,7 @@ class InspectionParams:
     reference_leverage: bool = False
     relief_reach_m: float = 0.05
     relief_frac: float = 0.7
+    report_depth_min_m: float = 3e-4
 
 
 @dataclass
@@ -189,6 +190,7 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
             return kept
     found, info = find_damage(grid, pts, idx, sure, smooth, p, labels if p.detect_per_strip else None,
                               near_ok, reg_pt, veto)
+    found, below = decide(found, p.report_depth_min_m)
     # as-built: a local plane of the cell means over asbuilt_radius (a low-pass without the bias a
     # plain mean has at a swath's edge on a sloping field), the damaged cells left out
     w = (np.isfinite(cm.mean_dev) & (cm.good >= 5)).astype(float)
@@ -212,6 +214,8 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
     }
     if p.relief_reach_m > 0:
         summary["relief_dropped_n"] = len(relief_dropped)
+    if p.report_depth_min_m > 0:
+        summary["below_decision_n"] = len(below)
     if p.near_register:
         summary.update(near_windows_n=len(windows), near_registered_n=int(sum(w.observed > 0 for w in windows)))
     if strips:
@@ -223,6 +227,17 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
         detail = {k: info[k] for k in ("residual_m", "s_ref_pt_m")}
         detail.update(idx=idx, good=good, sure=sure, smooth=smooth)
     return InspectionResult(grid, cm, asb, holes, found, pts, summary, strips, windows, tested, detail)
+
+
+def decide(found: list[Detection], depth_min_m: float) -> tuple[list[Detection], list[Detection]]:
+    """The detections reported and those dropped by the decision threshold (MIL-HDBK-1823A's a-hat_dec): a
+    dip or bump shallower than ``depth_min_m`` [m] is not reported; a NaN depth (a hole: nothing below) is
+    (docs/inspection.md sec. 5 step 7). ``depth_min_m`` 0: all reported."""
+    if depth_min_m <= 0:
+        return found, []
+    t_mm = depth_min_m * 1e3
+    below = [d for d in found if abs(d.depth_mm) < t_mm]  # False for NaN
+    return [d for d in found if not abs(d.depth_mm) < t_mm], below
 
 
 def context_features(model: ShapeModel, grid: CellGrid, p: InspectionParams) -> np.ndarray:
