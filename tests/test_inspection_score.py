@@ -168,8 +168,10 @@ def test_defects_in_the_tested_area_are_told_apart_and_pooled():
     assert (b[0.0, 2.0]["n_tested"], b[0.0, 2.0]["detected_tested"]) == (1, 1)  # the 2 mm crater at x = 0
     assert (b[0.0, 20.0]["n_tested"], b[0.0, 20.0]["detected_tested"], b[0.0, 20.0]["detected"]) == (0, 0, 1)
     assert sum(x["n_tested"] for x in s["pod_by_size"] if x["depth_min_mm"] == 0.0) == 3
+    assert (s["pod_curve_tested"]["n"], s["pod_curve_tested"]["hits"]) == (2, 0)  # x = 0.2, 0.4: deep, tested, missed
     p = inspection_statistics([json.loads(json.dumps(nan_to_null(s)))] * 2)
     assert sum(x["detected_tested"] for x in p["pod_by_size"] if x["depth_min_mm"] == 0.0) == 2
+    assert (p["pod_curve_tested"]["n"], p["pod_curve_tested"]["hits"]) == (4, 0)
     with pytest.raises(ValueError, match="5 tested flags for 6 defects"):
         score_inspection(d, t, AREA, tested=flags[:5])
 

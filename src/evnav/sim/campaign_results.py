@@ -38,7 +38,8 @@ def verdict_of(run: dict) -> str:
 
 # per-defect lists of the inspection scores (sim/inspection_score.py): campaign.json pools them, a
 # column per defect would not fit a table
-CSV_SKIP = ("inspection.missed.", "inspection.pod_by_size.", "inspection.score_sums.", "inspection.pod_curve.cov.")
+CSV_SKIP = ("inspection.missed.", "inspection.pod_by_size.", "inspection.score_sums.", "inspection.pod_curve.cov.",
+            "inspection.pod_curve_tested.cov.")
 
 
 def csv_text(runs: list[dict]) -> str:

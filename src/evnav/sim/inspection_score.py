@@ -187,7 +187,8 @@ def score_inspection(detections, truth, region_area_m2: float, asbuilt_est_m=Non
     ``region_area_m2`` [m^2] > 0; ``asbuilt_est_m``, ``asbuilt_true_m`` [m]: the deviation at the
     covered cells (equal shapes; NaN cells skipped; None: no as-built score); ``tested``: a flag per
     defect, its centre where the product sought damage (:func:`defects_tested`), which ``missed``,
-    ``pod_by_size`` and ``score_sums`` then carry (None: left out)."""
+    ``pod_by_size`` and ``score_sums`` then carry, with ``pod_curve_tested`` the curve of the tested
+    defects of the class (None: left out)."""
     if not (isinstance(region_area_m2, (int, float)) and math.isfinite(region_area_m2) and region_area_m2 > 0.0):
         raise ValueError(f"inspection score: region_area_m2={region_area_m2!r} must be positive")
     if not isinstance(truth, dict) and len(truth) and hasattr(truth[0], "centre_T"):
@@ -234,6 +235,8 @@ def score_inspection(detections, truth, region_area_m2: float, asbuilt_est_m=Non
         "asbuilt_err_rms_mm": _rms(ab),
         "pod_by_size": pod_by_size(tru["size_mm"], tru["depth_mm"], hit, tested),
         "pod_curve": {"depth_min_mm": float(depth_class_mm), **pod_curve(tru["size_mm"][deep], hit[deep])},
+        **({} if tested is None else {"pod_curve_tested": {"depth_min_mm": float(depth_class_mm), **pod_curve(
+            tru["size_mm"][deep & tested], hit[deep & tested])}}),
         "score_sums": {"region_area_m2": float(region_area_m2), "false_alarms_n": n_fa,
                        "depth_sq_mm2": float(np.sum(dd**2)), "depth_n": int(dd.size),
                        "position_sq_mm2": float(np.sum(pos_err**2)), "position_n": int(pos_err.size),

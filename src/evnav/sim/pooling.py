@@ -150,6 +150,10 @@ def inspection_statistics(inspections: list[dict]) -> dict:
     depth = np.abs(np.array([_num(v) for s in sums for v in s["depth_mm"]]))
     hit = np.array([bool(v) for s in sums for v in s["detected"]], bool)
     deep = np.where(np.isnan(depth), np.inf, depth) >= dmin
+    extra = {}
+    if with_tested:  # the curve where the product sought damage (inspection_score.defects_tested)
+        tested = np.array([bool(v) for s in sums for v in s["tested"]], bool)
+        extra["pod_curve_tested"] = {"depth_min_mm": dmin, **pod_curve(size[deep & tested], hit[deep & tested])}
     return {"runs": len(inspections), "defects_n": int(size.size), "true_positives": int(hit.sum()),
             "missed_n": int((~hit).sum()), "false_alarms_n": fa, "region_area_m2": area,
             "false_alarms_per_m2": fa / area if area > 0 else float("nan"), "depth_err_rms_mm": rms("depth"),
@@ -157,4 +161,4 @@ def inspection_statistics(inspections: list[dict]) -> dict:
             "pod_by_size": [{"d_min_mm": k[0], "d_max_mm": k[1], "depth_min_mm": k[2], "n": c[0], "detected": c[1],
                              **({"n_tested": c[2], "detected_tested": c[3]} if with_tested else {})}
                             for k, c in sorted(bins.items(), key=lambda kv: (kv[0][2], kv[0][0]))],
-            "pod_curve": {"depth_min_mm": dmin, **pod_curve(size[deep], hit[deep])}}
+            "pod_curve": {"depth_min_mm": dmin, **pod_curve(size[deep], hit[deep])}, **extra}
