@@ -92,6 +92,21 @@ def test_campaign_sections_pool_the_runs_scores():
     assert '<td class="text">3–5</td><td data-v="2">2</td><td data-v="1">1</td>' in pod_html
 
 
+def test_the_pages_tell_misses_where_the_product_did_not_test(tmp_path):
+    truth = {"kind": ["crater"] * 3, "x_T_m": [0.0, 1.0, 2.0], "y_T_m": [0.0] * 3, "z_T_m": [0.0] * 3,
+             "size_mm": [4.0, 4.5, 8.0], "depth_mm": [0.6] * 3}
+    det = [{"x_T_m": 2.0, "y_T_m": 0.0, "z_T_m": 0.0, "size_mm": 8.0, "depth_mm": 0.6, "confidence": 1.0}]
+    insp = {"coverage_pct": 90.0, **score_inspection(det, truth, 0.5, tested=[True, False, True])}
+    html = "".join(body or "" for _, body in sections({"inspection": insp, "control": {}}, tmp_path))
+    assert "2 defects of the truth" in html and "1 of them where the product did not test" in html
+    assert html.count("no: beside a feature") == 1
+    # 3-5 mm: two defects, none found, one of them tested: POD where tested 0 of 1
+    assert ('<td class="text">3–5</td><td data-v="2">2</td><td data-v="0">0</td><td data-v="0.0">0</td>'
+            '<td data-v="1">1</td><td data-v="0.0">0</td>') in html
+    (_, pooled_html), _ = campaign_sections([{"inspection": insp}], {"inspection": inspection_statistics([insp])})
+    assert "a90, pooled POD curve, where tested" in pooled_html
+
+
 def test_no_inspection_no_sections(tmp_path):
     assert sections({"nav": {}, "control": {}}, tmp_path) == []
     assert campaign_sections([{"nav": {}}], {}) == [] and campaign_columns([{"nav": {}}]) == []

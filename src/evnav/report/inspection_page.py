@@ -68,12 +68,18 @@ def _pod(insp: dict) -> str | None:
     bins = insp.get("pod_by_size")
     if not bins:
         return None
+    split = all("n_tested" in b for b in bins)  # the defects where the product sought damage
     rows = [[f"≥ {b['depth_min_mm']:g}", f"{b['d_min_mm']:g}–{b['d_max_mm']:g}", b["n"], b["detected"],
-             b["detected"] / b["n"] if b["n"] else None] for b in bins]
+             b["detected"] / b["n"] if b["n"] else None]
+            + ([b["n_tested"], b["detected_tested"] / b["n_tested"] if b["n_tested"] else None] if split else [])
+            for b in bins]
+    head = ["depth or height [mm]", "size [mm]", "defects", "detected", "POD"]
     return ('<p class="note">Defects of each size bin found (a defect is found when a detection lies within the '
             "scorer's gate: docs/inspection-scoring.md); the first rows count every defect, the others those at "
-            "least as deep or high as their class.</p>"
-            + table(["depth or height [mm]", "size [mm]", "defects", "detected", "POD"], rows, sortable=True))
+            "least as deep or high as their class"
+            + ("; tested: the defects whose centre lies where the product sought damage, outside its masks beside "
+               "the model's features (pale green on the coverage map)" if split else "") + ".</p>"
+            + table(head + (["tested", "POD where tested"] if split else []), rows, sortable=True))
 
 
 def _detections(folder: Path) -> str | None:
@@ -95,12 +101,15 @@ def _missed(insp: dict) -> str | None:
         return None
     if not missed:
         return '<p class="note">Every defect of the truth was found.</p>'
+    split = all("tested" in m for m in missed)
     rows = [[m["kind"], m["x_T_m"], m["y_T_m"], m["z_T_m"], m["size_mm"], _num(m["depth_mm"], 1.0)]
-            for m in missed[:FIRST_ROWS]]
+            + (["yes" if m["tested"] else "no: beside a feature"] if split else []) for m in missed[:FIRST_ROWS]]
     note = (f'<p class="note">{len(missed)} defects of the truth (<code>inspection/damage_truth.csv</code>) '
-            f"without a detection{', the first ' + str(FIRST_ROWS) if len(missed) > FIRST_ROWS else ''}.</p>")
-    return note + table(["kind", "x_T [m]", "y_T [m]", "z_T [m]", "size [mm]", "depth [mm]"], rows, sortable=True,
-                        formats={**_XYZ, 4: ".1f", 5: ".2f"})
+            f"without a detection{', the first ' + str(FIRST_ROWS) if len(missed) > FIRST_ROWS else ''}"
+            + (f"; {sum(not m['tested'] for m in missed)} of them where the product did not test" if split else "")
+            + ".</p>")
+    return note + table(["kind", "x_T [m]", "y_T [m]", "z_T [m]", "size [mm]", "depth [mm]"]
+                        + (["tested"] if split else []), rows, sortable=True, formats={**_XYZ, 4: ".1f", 5: ".2f"})
 
 
 def _image(folder: Path, name: str, alt: str) -> str:
@@ -156,11 +165,12 @@ def campaign_sections(summaries: list[dict], pooled: dict) -> list[tuple[str, st
                  ["depth error RMS, pooled [mm]", _num(p["depth_err_rms_mm"], 1.0)],
                  ["position error RMS, pooled [mm]", _num(p["position_err_rms_mm"], 1.0)],
                  ["as-built error RMS, pooled [mm]", _num(p["asbuilt_err_rms_mm"], 1.0)]]
-        c = p.get("pod_curve") or {}
-        for k, label in (("a90_mm", "a90"), ("a90_95_mm", "a90/95")):
-            if k in c:
-                rows.append([f"{label}, pooled POD curve (≥ {c.get('depth_min_mm', 0):g} mm deep or high) [mm]",
-                             _num(c[k], 1.0)])
+        for key, where in (("pod_curve", ""), ("pod_curve_tested", ", where tested")):
+            c = p.get(key) or {}
+            for k, label in (("a90_mm", "a90"), ("a90_95_mm", "a90/95")):
+                if k in c:
+                    rows.append([f"{label}, pooled POD curve{where} (≥ {c.get('depth_min_mm', 0):g} mm deep or high) "
+                                 "[mm]", _num(c[k], 1.0)])
     out = [("Inspection, pooled", table(["quantity", "value"], rows))]
     if p:
         out.append(("Probability of detection by size, pooled", _pod(p)))
