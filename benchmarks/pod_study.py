@@ -63,7 +63,8 @@ def main() -> None:
     p = inspection_statistics([rescore(r, a.decision_mm) for r in a.runs])
     print(f"{p['runs']} runs, {p['region_area_m2']:.2f} m^2, decision threshold {a.decision_mm:g} mm: "
           f"{p['defects_n']} defects, {p['true_positives']} hits, {p['false_alarms_n']} false alarms "
-          f"({p['false_alarms_per_m2']:.2f} per m^2)")
+          f"({p['false_alarms_per_m2']:.2f} per m^2); depth error RMS {p['depth_err_rms_mm']:.2f} mm, position error "
+          f"RMS {p['position_err_rms_mm']:.1f} mm")
     dmin = p["pod_curve"]["depth_min_mm"]
     print(f"\n| size [mm], >= {dmin:g} mm deep | found / defects | tested | found where tested |\n|---|---|---|---|")
     for b in p["pod_by_size"]:
