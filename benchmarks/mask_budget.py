@@ -21,7 +21,6 @@ Usage: ``python benchmarks/mask_budget.py [--scenario survey-patch] [--draws 100
 from __future__ import annotations
 
 import argparse
-import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -47,15 +46,11 @@ def masks(model, grid, params, w_feature_m: float, w_step_m: float, step_reach_m
 
 def drawn_defects(model, pcfg, draws: int) -> list:
     """``draws`` populations of ``pcfg`` (a :class:`evnav.config.PopulationConfig`), seeds 1..draws, placed."""
-    from evnav.sim.damage import Population, population_draw, population_place
+    from evnav.sim.damage import population_draw, population_from_config, population_place
 
     out = []
     for s in range(1, draws + 1):
-        pop = Population(pcfg.kind, np.array(pcfg.box_min_T), np.array(pcfg.box_max_T),
-                         None if pcfg.normal_T is None else np.array(pcfg.normal_T) / np.linalg.norm(pcfg.normal_T),
-                         math.radians(pcfg.cone_deg), pcfg.density_per_m2, pcfg.d_min_mm * 1e-3, pcfg.d_max_mm * 1e-3,
-                         pcfg.exponent, tuple(pcfg.depth_ratio), s, source="draw")
-        region, D, depth = population_draw(model, pop)
+        region, D, depth = population_draw(model, population_from_config(pcfg, s, "draw"))
         out += population_place(region, D, depth, [])
     return out
 

@@ -377,6 +377,14 @@ def population_seed(seed: int | str, run_seed: int, j: int) -> int | np.random.S
     return np.random.SeedSequence(run_seed, spawn_key=(0xDA, j)) if seed == "run" else int(seed)
 
 
+def population_from_config(p, seed: int | np.random.SeedSequence, source: str) -> Population:
+    """The :class:`Population` (SI units) of a :class:`evnav.config.PopulationConfig` ``p`` drawn with ``seed``."""
+    return Population(p.kind, np.array(p.box_min_T), np.array(p.box_max_T),
+                      None if p.normal_T is None else np.array(p.normal_T) / np.linalg.norm(p.normal_T),
+                      math.radians(p.cone_deg), p.density_per_m2, p.d_min_mm * 1e-3, p.d_max_mm * 1e-3,
+                      p.exponent, tuple(p.depth_ratio), seed, source=source)
+
+
 def damage_from_config(cfg: DamageConfig, model: ShapeModel, surface: ShapeModel,
                        run_seed: int = 0) -> tuple[ShapeModel, list[Defect]]:
     """The damaged as-built surface and the truth list from a scenario's ``damage`` section
@@ -394,11 +402,7 @@ def damage_from_config(cfg: DamageConfig, model: ShapeModel, surface: ShapeModel
     check_overlaps(placed)
     draws = []
     for j, p in enumerate(cfg.populations):
-        pop = Population(p.kind, np.array(p.box_min_T), np.array(p.box_max_T),
-                         None if p.normal_T is None else np.array(p.normal_T) / np.linalg.norm(p.normal_T),
-                         math.radians(p.cone_deg), p.density_per_m2, p.d_min_mm * 1e-3, p.d_max_mm * 1e-3,
-                         p.exponent, tuple(p.depth_ratio), population_seed(p.seed, run_seed, j),
-                         source=f"damage.populations.{j}")
+        pop = population_from_config(p, population_seed(p.seed, run_seed, j), f"damage.populations.{j}")
         draws.append(population_draw(model, pop))
     step = cfg.step_edge_mm * 1e-3
     est = estimate_new_faces(placed, cfg.vertices_across, step) + sum(
