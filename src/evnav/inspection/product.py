@@ -247,9 +247,7 @@ def context_features(model: ShapeModel, grid: CellGrid, p: InspectionParams) -> 
     a bolt head meets them (docs/inspection.md sec. 5)."""
     if grid.n == 0:
         return np.zeros((0, 3))
-    pad = p.feature_clear_m + grid.size_m
-    lo, hi = grid.centre_T.min(axis=0) - pad, grid.centre_T.max(axis=0) + pad
-    ctx = cell_grid(model, region_faces(model, lo, hi), grid.size_m, box_T=(lo, hi))
+    ctx = context_cells(model, grid, p.feature_clear_m + grid.size_m)
     return ctx.centre_T[ctx.crease_deg > CREASE_DEG]
 
 

@@ -32,12 +32,11 @@ def context_cells(model: ShapeModel, grid: CellGrid, pad_m: float) -> CellGrid:
     return cell_grid(model, region_faces(model, lo, hi), grid.size_m, box_T=(lo, hi))
 
 
-def relief_height(centre_T: np.ndarray, normal_T: np.ndarray, ctx_T: np.ndarray, reach_m: float,
-                  tree: cKDTree | None = None) -> np.ndarray:
+def relief_height(centre_T: np.ndarray, normal_T: np.ndarray, ctx_T: np.ndarray, reach_m: float) -> np.ndarray:
     """Per point ``centre_T`` (N, 3) [m] with unit normal ``normal_T`` (N, 3): the highest model cell
     centre of ``ctx_T`` (M, 3) above its tangent plane within ``reach_m`` [m] along it, up to
     :data:`MAX_HEIGHT_M` [m] (0 where none stands above)."""
-    tree = cKDTree(ctx_T) if tree is None else tree
+    tree = cKDTree(ctx_T)
     out = np.zeros(len(centre_T))
     for i, (c, n) in enumerate(zip(centre_T, normal_T)):
         j = tree.query_ball_point(c, float(np.hypot(reach_m, MAX_HEIGHT_M)))
