@@ -23,21 +23,18 @@ from pathlib import Path
 
 import numpy as np
 
-from evnav.sim.inspection_score import DET_COLUMNS, TRUTH_COLUMNS, read_csv, score_inspection
+from decision_threshold import depth_keep, kept, load
+from evnav.sim.inspection_score import TRUTH_COLUMNS, read_csv, score_inspection
 from evnav.sim.pooling import inspection_statistics
 
 
 def rescore(run: Path, decision_mm: float) -> dict:
     """One run's scores with the decision threshold ``decision_mm`` [mm] and its tested flags."""
-    det = read_csv(run / "inspection" / "detections.csv", DET_COLUMNS)
-    tru = read_csv(run / "inspection" / "damage_truth.csv", TRUTH_COLUMNS)
-    ins = json.loads((run / "summary.json").read_text())["inspection"]
-    tested = ins["score_sums"].get("tested")
+    det, tru, area = load(run)
+    tested = json.loads((run / "summary.json").read_text())["inspection"]["score_sums"].get("tested")
     if tested is None:
         raise SystemExit(f"{run}: summary.json has no tested flags (flown before they were scored)")
-    dep = np.abs(det["depth_mm"])
-    keep = np.isnan(dep) | (dep >= decision_mm)
-    return score_inspection({k: v[keep] for k, v in det.items()}, tru, float(ins["region_area_m2"]), tested=tested)
+    return score_inspection(kept(det, depth_keep(det, decision_mm)), tru, area, tested=tested)
 
 
 def _curve(c: dict) -> str:
