@@ -71,6 +71,35 @@ def test_shifted_detections_and_depth_errors():
     assert s["true_positives"] == 1 and {m["kind"] for m in s["missed"]} == set(t["kind"][:5])
 
 
+def test_depth_error_over_its_allowance():
+    # depths 0.3, 0.8, 1.5, 2.0 and -3.0 mm (the hole has none), each read 0.1 mm deeper: the allowance
+    # is 0.2 mm but 0.3 mm for the 3 mm protrusion (10 %); 0.1 / 0.2 four times and 0.1 / 0.3 once
+    t = _truth()
+    s = score_inspection(_dets(t, depth_off_mm=0.1), t, AREA)
+    assert math.isclose(s["depth_err_allowance_rms"], math.sqrt((4 * 0.5**2 + (1 / 3) ** 2) / 5), rel_tol=1e-12)
+    # 0.6 mm higher on the 3 mm protrusion alone: twice its allowance
+    d = _dets(t)
+    d[4]["depth_mm"] -= 0.6
+    s = score_inspection(d, t, AREA)
+    assert math.isclose(s["depth_err_allowance_rms"], math.sqrt(2.0**2 / 5), rel_tol=1e-12)
+
+
+def test_a_bump_does_not_find_a_crater_nor_a_dip_a_protrusion():
+    t = _truth()
+    d = _dets(t)
+    d[1]["depth_mm"] = -3.2  # a 3.2 mm bump reported on the 3.5 mm crater
+    d[4]["depth_mm"] = 3.0  # a dip on the protrusion
+    d[5]["depth_mm"] = math.nan  # a hole's detection: no depth, agrees with any defect
+    s = score_inspection(d, t, AREA)
+    assert s["true_positives"] == 4 and s["false_alarms_n"] == 2
+    assert [(m["kind"], m["size_mm"]) for m in s["missed"]] == [("crater", 3.5), ("protrusion", 12.0)]
+    assert s["depth_err_rms_mm"] == 0.0
+    # without the depths, the gate alone pairs them
+    det_T = np.array([[r["x_T_m"], r["y_T_m"], r["z_T_m"]] for r in d])
+    tru_T = np.column_stack([t["x_T_m"], t["y_T_m"], t["z_T_m"]])
+    assert len(match(det_T, tru_T, np.array(t["size_mm"]))) == 6
+
+
 def test_missing_and_false_alarms():
     t = _truth()
     dets = _dets(t, keep=[1, 2, 3, 4]) + [{"x_T_m": 3.0, "y_T_m": 0.0, "z_T_m": 1.0, "size_mm": 4.0, "depth_mm": 0.5,
@@ -145,7 +174,7 @@ def test_pooling_two_runs_equals_scoring_them_together():
     p = inspection_statistics(via_json)
     assert p["true_positives"] == together["true_positives"] == 7
     assert p["false_alarms_per_m2"] == together["false_alarms_per_m2"]
-    for k in ("depth_err_rms_mm", "position_err_rms_mm", "asbuilt_err_rms_mm"):
+    for k in ("depth_err_rms_mm", "depth_err_allowance_rms", "position_err_rms_mm", "asbuilt_err_rms_mm"):
         assert p[k] == pytest.approx(together[k], rel=1e-12), k
     key = lambda b: (b["depth_min_mm"], b["d_min_mm"])  # noqa: E731
     assert sorted(p["pod_by_size"], key=key) == sorted(together["pod_by_size"], key=key)

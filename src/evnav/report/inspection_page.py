@@ -22,8 +22,9 @@ HEADLINE = [
     ("gaps over 10 cm²", "gaps_n", 1), ("largest gap [cm²]", "gap_area_max_cm2", 1.0),
     ("detections", "detections_n", 1), ("true positives", "true_positives", 1), ("missed", "missed_n", 1),
     ("false alarms", "false_alarms_n", 1), ("false alarms per m²", "false_alarms_per_m2", 1.0),
-    ("depth error RMS [mm]", "depth_err_rms_mm", 1.0), ("position error RMS [mm]", "position_err_rms_mm", 1.0),
-    ("as-built error RMS [mm]", "asbuilt_err_rms_mm", 1.0), ("survey time [s]", "survey_time_s", 1.0),
+    ("depth error RMS [mm]", "depth_err_rms_mm", 1.0),
+    ("depth error over its allowance max(0.2 mm, 10 %), RMS", "depth_err_allowance_rms", 1.0),
+    ("position error RMS [mm]", "position_err_rms_mm", 1.0), ("as-built error RMS [mm]", "asbuilt_err_rms_mm", 1.0), ("survey time [s]", "survey_time_s", 1.0),
     ("propellant [g]", "propellant_kg", 1e3), ("keep-out events", "keepout_events", 1),
 ]
 _XYZ = {1: ".4f", 2: ".4f", 3: ".4f"}  # columns of T coordinates [m]: to 0.1 mm
@@ -163,6 +164,8 @@ def campaign_sections(summaries: list[dict], pooled: dict) -> list[tuple[str, st
         rows += [["defects of the truth, all runs", p["defects_n"]], ["true positives", p["true_positives"]],
                  ["missed", p["missed_n"]], ["false alarms per m², pooled", _num(p["false_alarms_per_m2"], 1.0)],
                  ["depth error RMS, pooled [mm]", _num(p["depth_err_rms_mm"], 1.0)],
+                 ["depth error over its allowance max(0.2 mm, 10 %), RMS, pooled",
+                  _num(p.get("depth_err_allowance_rms"), 1.0)],
                  ["position error RMS, pooled [mm]", _num(p["position_err_rms_mm"], 1.0)],
                  ["as-built error RMS, pooled [mm]", _num(p["asbuilt_err_rms_mm"], 1.0)]]
         for key, where in (("pod_curve", ""), ("pod_curve_tested", ", where tested")):

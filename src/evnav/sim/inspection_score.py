@@ -8,11 +8,12 @@ covered cells, estimated and true.
 
 - **Matching** (sec. 1): a detection may match a defect whose centre lies within the gate
   ``max(gate_size_frac size, gate_min_mm)`` of it (a crater's lip reaches one diameter out; the floor
-  covers the navigation error of the placement); one to one, the assignment that minimises the sum
-  of the gated distances over the gate (:func:`scipy.optimize.linear_sum_assignment`).
+  covers the navigation error of the placement) and whose sign agrees (a bump does not find a crater,
+  nor a dip a protrusion; a hole's NaN depth agrees with either); one to one, the assignment that
+  minimises the sum of the gated distances over the gate (:func:`scipy.optimize.linear_sum_assignment`).
 - **Errors** over the matched pairs: centre distance, depth or height (holes, without a depth, left
-  out); the as-built deviation over the covered cells, its truth from the as-built mesh
-  (:func:`asbuilt_truth`).
+  out), and the depth error over the issue's allowance ``max(0.2 mm, 10 %)`` of the true depth; the
+  as-built deviation over the covered cells, its truth from the as-built mesh (:func:`asbuilt_truth`).
 - **POD** per size bin and depth class (``pod_by_size``), and the hit/miss curve of :mod:`evnav.sim.pod`
   with a90 and a90/95 for the defects of the class ``>= depth_class_mm`` deep or high.
 """
@@ -35,6 +36,7 @@ SIZE_EDGES_MM = (1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 50.0, 100.0, 1000.0)  # pod_by_
 DEPTH_CLASSES_MM = (0.0, 0.5)  # depth_min_mm of each class: every defect, and those >= 0.5 mm deep or high
 GATE_SIZE_FRAC = 1.0  # gate radius: this share of the defect's size ...
 GATE_MIN_MM = 15.0  # ... but at least this (3 sigma of a 5 mm placement error) [mm]
+DEPTH_ALLOW_MM, DEPTH_ALLOW_FRAC = 0.2, 0.1  # a depth error's allowance: max(0.2 mm, 10 % of the depth)
 
 
 def _columns(records, names: tuple[str, ...], what: str) -> dict[str, np.ndarray]:
@@ -116,15 +118,20 @@ def asbuilt_truth(asbuilt, centres_T, normals_T, defects=(), *, reach_m: float =
 
 
 def match(det_T: np.ndarray, truth_T: np.ndarray, truth_size_mm: np.ndarray, *, gate_size_frac: float = GATE_SIZE_FRAC,
-          gate_min_mm: float = GATE_MIN_MM) -> list[tuple[int, int]]:
+          gate_min_mm: float = GATE_MIN_MM, det_depth_mm=None, truth_depth_mm=None) -> list[tuple[int, int]]:
     """One-to-one pairs ``(detection, truth)`` of centres ``det_T`` (M, 3) and ``truth_T`` (N, 3) [m]
     within each defect's gate ``max(gate_size_frac size, gate_min_mm)`` [mm], minimising the sum of
-    distance over gate."""
+    distance over gate; with the depths ``det_depth_mm`` (M,) and ``truth_depth_mm`` (N,) (negative: a
+    height) only pairs whose signs agree (a NaN, a hole, agrees with either)."""
     if not det_T.shape[0] or not truth_T.shape[0]:
         return []
     d = np.linalg.norm(det_T[:, None, :] - truth_T[None, :, :], axis=2)
     gate = np.maximum(gate_size_frac * truth_size_mm, gate_min_mm) * 1e-3
     c = d / gate[None, :]
+    if det_depth_mm is not None and truth_depth_mm is not None:  # NaN signs compare as 0: no veto
+        sd = np.nan_to_num(np.sign(np.asarray(det_depth_mm, float)))
+        st = np.nan_to_num(np.sign(np.asarray(truth_depth_mm, float)))
+        c = np.where(sd[:, None] * st[None, :] < 0.0, np.inf, c)
     big = 1e6
     cost = np.where(c <= 1.0, c, big)
     r, k = linear_sum_assignment(cost)
@@ -197,14 +204,17 @@ def score_inspection(detections, truth, region_area_m2: float, asbuilt_est_m=Non
     tru = _columns(truth, TRUTH_COLUMNS, "truth")
     det_T = np.column_stack([det["x_T_m"], det["y_T_m"], det["z_T_m"]]) if det["x_T_m"].size else np.zeros((0, 3))
     tru_T = np.column_stack([tru["x_T_m"], tru["y_T_m"], tru["z_T_m"]]) if tru["x_T_m"].size else np.zeros((0, 3))
-    pairs = match(det_T, tru_T, tru["size_mm"], gate_size_frac=gate_size_frac, gate_min_mm=gate_min_mm)
+    pairs = match(det_T, tru_T, tru["size_mm"], gate_size_frac=gate_size_frac, gate_min_mm=gate_min_mm,
+                  det_depth_mm=det["depth_mm"], truth_depth_mm=tru["depth_mm"])
     hit = np.zeros(tru_T.shape[0], bool)
     di = np.array([p[0] for p in pairs], int)
     ti = np.array([p[1] for p in pairs], int)
     hit[ti] = True
     pos_err = np.linalg.norm(det_T[di] - tru_T[ti], axis=1) * 1e3 if pairs else np.zeros(0)
     dd = det["depth_mm"][di] - tru["depth_mm"][ti] if pairs else np.zeros(0)
-    dd = dd[np.isfinite(dd)]  # holes: no true depth
+    allow = np.maximum(DEPTH_ALLOW_MM, DEPTH_ALLOW_FRAC * np.abs(tru["depth_mm"][ti])) if pairs else np.zeros(0)
+    fin = np.isfinite(dd)  # holes: no true depth
+    dd, dr = dd[fin], dd[fin] / allow[fin]
     if asbuilt_est_m is None or asbuilt_true_m is None:
         ab = np.zeros(0)
     else:
@@ -231,6 +241,7 @@ def score_inspection(detections, truth, region_area_m2: float, asbuilt_est_m=Non
         "false_alarms_n": n_fa,
         "false_alarms_per_m2": n_fa / float(region_area_m2),
         "depth_err_rms_mm": _rms(dd),
+        "depth_err_allowance_rms": _rms(dr),
         "position_err_rms_mm": _rms(pos_err),
         "asbuilt_err_rms_mm": _rms(ab),
         "pod_by_size": pod_by_size(tru["size_mm"], tru["depth_mm"], hit, tested),
@@ -239,6 +250,7 @@ def score_inspection(detections, truth, region_area_m2: float, asbuilt_est_m=Non
             tru["size_mm"][deep & tested], hit[deep & tested])}}),
         "score_sums": {"region_area_m2": float(region_area_m2), "false_alarms_n": n_fa,
                        "depth_sq_mm2": float(np.sum(dd**2)), "depth_n": int(dd.size),
+                       "depth_allowance_sq": float(np.sum(dr**2)),
                        "position_sq_mm2": float(np.sum(pos_err**2)), "position_n": int(pos_err.size),
                        "asbuilt_sq_mm2": float(np.sum(ab**2)), "asbuilt_n": int(ab.size),
                        "size_mm": tru["size_mm"].tolist(), "depth_mm": tru["depth_mm"].tolist(),

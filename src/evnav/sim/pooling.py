@@ -121,6 +121,15 @@ def _num(v) -> float:
     return float("nan") if v is None else float(v)
 
 
+def _allowance_rms(sums: list[dict]) -> float:
+    """RMS of the depth errors over their allowance (``score_sums.depth_allowance_sq``, per depth error);
+    NaN when a run's sums predate it or there is no depth error."""
+    n = sum(s["depth_n"] for s in sums)
+    if not n or any("depth_allowance_sq" not in s for s in sums):
+        return float("nan")
+    return float(np.sqrt(sum(_num(s["depth_allowance_sq"]) for s in sums) / n))
+
+
 def inspection_statistics(inspections: list[dict]) -> dict:
     """The runs' ``inspection`` scores (:func:`evnav.sim.inspection_score.score_inspection`) pooled:
     counts summed, false alarms over the summed area, RMS from the summed squares, ``pod_by_size``
@@ -157,6 +166,7 @@ def inspection_statistics(inspections: list[dict]) -> dict:
     return {"runs": len(inspections), "defects_n": int(size.size), "true_positives": int(hit.sum()),
             "missed_n": int((~hit).sum()), "false_alarms_n": fa, "region_area_m2": area,
             "false_alarms_per_m2": fa / area if area > 0 else float("nan"), "depth_err_rms_mm": rms("depth"),
+            "depth_err_allowance_rms": _allowance_rms(sums),
             "position_err_rms_mm": rms("position"), "asbuilt_err_rms_mm": rms("asbuilt"),
             "pod_by_size": [{"d_min_mm": k[0], "d_max_mm": k[1], "depth_min_mm": k[2], "n": c[0], "detected": c[1],
                              **({"n_tested": c[2], "detected_tested": c[3]} if with_tested else {})}
