@@ -121,11 +121,16 @@ def standoff_guesses(d: np.ndarray, n_total: int, *, bin_m: float = 0.01, min_sh
 
 
 def _median_finite(d: np.ndarray) -> np.ndarray:
-    """Median of the finite entries of each row of ``d`` (0 for a row without any)."""
-    m = np.where(np.isfinite(d), d, np.nan)
-    ok = np.isfinite(m).any(axis=1)
+    """Median of the finite entries of each row of ``d`` (0 for a row without any); rows that are all
+    finite (most) by ``np.median``, the same order statistic as ``np.nanmedian`` without its per-row loop."""
+    fin = np.isfinite(d)
     out = np.zeros(d.shape[0])
-    out[ok] = np.nanmedian(m[ok], axis=1)
+    full = fin.all(axis=1)
+    if full.any():
+        out[full] = np.median(d[full], axis=1)
+    some = fin.any(axis=1) & ~full
+    if some.any():
+        out[some] = np.nanmedian(np.where(fin[some], d[some], np.nan), axis=1)
     return out
 
 
@@ -247,17 +252,23 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
                     cells.append(int(i))
                 if len(cells) == n_refine:
                     break
-            for i in cells:
-                x, best_sc, best_T, h = s[i], sc[i], poses[i], step
-                for _ in range(levels - 1):  # a 5 x 5 grid at a fifth of the spacing around the best so far
-                    h /= 5.0
-                    xs = x + _grid(np.full(2, 2.0 * h), h)
-                    sc2, poses2 = _scores(model, sub, fit.T_TB, B, xs, o_B, tau_m)
-                    n_hyp += len(xs)
-                    k = int(np.argmin(sc2))
-                    if sc2[k] < best_sc:
-                        x, best_sc, best_T = xs[k], sc2[k], poses2[k]
-                starts.append((float(best_sc), best_T))
+            # each cell searched down the levels: a 5 x 5 grid at a fifth of the spacing around its best so
+            # far, the cells' grids scored in one cast per level (each cell's search is its own)
+            x = [s[i] for i in cells]
+            best_sc = [sc[i] for i in cells]
+            best_T = [poses[i] for i in cells]
+            h = step
+            for _ in range(levels - 1):
+                h /= 5.0
+                g = _grid(np.full(2, 2.0 * h), h)
+                xs = np.concatenate([xc + g for xc in x]) if x else np.zeros((0, 2))
+                sc2, poses2 = _scores(model, sub, fit.T_TB, B, xs, o_B, tau_m) if x else ([], [])
+                n_hyp += len(xs)
+                for c in range(len(x)):
+                    k = c * len(g) + int(np.argmin(sc2[c * len(g):(c + 1) * len(g)]))
+                    if sc2[k] < best_sc[c]:
+                        x[c], best_sc[c], best_T[c] = xs[k], sc2[k], poses2[k]
+            starts += [(float(b), T) for b, T in zip(best_sc, best_T)]
     if not starts:
         return Acquisition(None, (), 0, 0, "no standoff guess: no surface within the prior along the look axis")
 
