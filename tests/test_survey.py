@@ -89,6 +89,16 @@ def test_strip_spacing_follows_the_swath_and_the_outer_swaths_reach_past_the_edg
     assert z.min() + x_s == pytest.approx(-0.3 - m, abs=2e-3) and z.max() + x_s == pytest.approx(0.3 + m, abs=2e-3)
     with pytest.raises(SurveyError, match="edge margin 60 mm must be in"):
         plan_survey(plate, faces, lo, hi, footprint, strip_axis_T=(0, 0, 1), edge_margin_m=0.06)
+    # with an overrun the strips run on past both ends by it, across the region as before
+    o = 0.15
+    run_on = plan_survey(plate, faces, lo, hi, footprint, overlap=0.2, strip_axis_T=(0, 0, 1), smooth_m=0.2,
+                         overrun_m=o)
+    z_o = run_on.path.p_T[:, 2]
+    assert z_o.min() + x_s == pytest.approx(-0.3 - m - o, abs=2e-3) and z_o.max() + x_s == pytest.approx(0.3 + m + o, abs=2e-3)
+    assert run_on.strips == n and run_on.spacing_m == plan.spacing_m
+    assert run_on.path.duration_s == pytest.approx(plan.path.duration_s + n * 2 * o / 0.03, rel=0.02)
+    with pytest.raises(SurveyError, match="strip overrun -10 mm must be >= 0"):
+        plan_survey(plate, faces, lo, hi, footprint, strip_axis_T=(0, 0, 1), overrun_m=-0.01)
 
 
 @pytest.mark.parametrize("shift_T", [(0.0, 0.02, 0.0), (0.0, -0.02, 0.0), (0.0, 0.0, 0.02), (0.0, 0.0, -0.02)])

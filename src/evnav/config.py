@@ -433,6 +433,12 @@ class SurveyConfig(_Model):
         description="the stripe reaches this far past the region's edges, across the strips (the outer swaths) and "
                     "along them (the strips' ends), for the flown pose's error; at most half the swath [mm]",
     )
+    strip_overrun_mm: Float = Field(
+        0.0, ge=0.0, le=500.0,
+        description="the strips run on this far past the region's ends (beyond the edge margin), so that their "
+                    "turns pass over the structure there: a feature beyond the ends fixes the position along the "
+                    "strips at every turn, where the thrusters' errors enter (docs/survey.md sec. 12) [mm]",
+    )
     start_T: Vec3 | None = Field(
         None, description="approach: the survey starts over this point (on or near the surface) and flies to the "
                           "first strip; none: it starts on the first strip [m]",

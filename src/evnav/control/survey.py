@@ -167,9 +167,11 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
                 clearance_m: float = REQUIRED_M, standoff_max_m: float = STANDOFF_RANGE_M[1], start_T=None,
                 strip_axis_T=None, up_T=None, smooth_m: float = 0.5, reach_m: float | None = None,
                 spacing_m: float = 0.01, sortie_max_s: float | None = None, sortie_max_kg: float | None = None,
-                kg_of=None, edge_margin_m: float = EDGE_MARGIN_M, fill: dict | None = None) -> SurveyPlan:
+                kg_of=None, edge_margin_m: float = EDGE_MARGIN_M, overrun_m: float = 0.0,
+                fill: dict | None = None) -> SurveyPlan:
     """Boustrophedon survey of the region ``faces`` clipped to the box ``box_min_T``-``box_max_T`` [m]
-    (module docstring; the stripe ``edge_margin_m`` [m] past its edges, at most half a swath), split
+    (module docstring; the stripe ``edge_margin_m`` [m] past its edges, at most half a swath, and the strips
+    ``overrun_m`` [m] further past its ends, so that their turns pass over what lies there), split
     into sorties of at most ``sortie_max_s`` [s] and ``sortie_max_kg`` [kg] (``kg_of(path)`` the
     propellant [kg]; both None: one sortie). ``SurveyError`` for a region without
     area or narrower than the swath, none of whose strips can be flown clear of the structure, or with
@@ -199,7 +201,10 @@ def plan_survey(model: ShapeModel, faces: np.ndarray, box_min_T, box_max_T, foot
     c1 = (pts - c) @ a
     c1_min, c1_max = c1.min() - 0.5 * _SAMPLE_M, c1.max() + 0.5 * _SAMPLE_M
     x_s = float(footprint.stripe_offset_B(standoff_m)[0])  # stripe ahead of the body centre along x_B
-    lo, hi = c1_min - x_s - edge_margin_m, c1_max - x_s + edge_margin_m
+    if not 0.0 <= overrun_m:
+        raise SurveyError(f"strip overrun {overrun_m * 1e3:.0f} mm must be >= 0", "strip_overrun_mm")
+    reach = edge_margin_m + overrun_m  # along the strips: the stripe past the region's ends
+    lo, hi = c1_min - x_s - reach, c1_max - x_s + reach
     gaps: list[Gap] = []
     segments = []  # (name, p, tangent, C, cap)
     for k, off in enumerate(offsets):

@@ -24,7 +24,8 @@ HEADLINE = [
     ("false alarms", "false_alarms_n", 1), ("false alarms per m²", "false_alarms_per_m2", 1.0),
     ("depth error RMS [mm]", "depth_err_rms_mm", 1.0),
     ("depth error over its allowance max(0.2 mm, 10 %), RMS", "depth_err_allowance_rms", 1.0),
-    ("position error RMS [mm]", "position_err_rms_mm", 1.0), ("as-built error RMS [mm]", "asbuilt_err_rms_mm", 1.0), ("survey time [s]", "survey_time_s", 1.0),
+    ("position error RMS [mm]", "position_err_rms_mm", 1.0), ("as-built error RMS [mm]", "asbuilt_err_rms_mm", 1.0),
+    ("survey time [s]", "survey_time_s", 1.0),
     ("propellant [g]", "propellant_kg", 1e3), ("keep-out events", "keepout_events", 1),
 ]
 _XYZ = {1: ".4f", 2: ".4f", 3: ".4f"}  # columns of T coordinates [m]: to 0.1 mm

@@ -67,7 +67,8 @@ def survey_from_config(cfg: ScenarioConfig, model: ShapeModel, footprint: LaserF
                            standoff_max_m=max(standoff_max, s.standoff_m), start_T=s.start_T,
                            strip_axis_T=s.strip_axis_T, up_T=s.up_T, smooth_m=s.smooth_m, reach_m=s.reach_m,
                            sortie_max_s=s.sortie_max_s, sortie_max_kg=sortie_budget_kg(cfg),
-                           kg_of=lambda path: propellant_kg(cfg, path), edge_margin_m=s.edge_margin_mm * 1e-3, fill=fill)
+                           kg_of=lambda path: propellant_kg(cfg, path), edge_margin_m=s.edge_margin_mm * 1e-3,
+                           overrun_m=s.strip_overrun_mm * 1e-3, fill=fill)
     except SurveyError as e:
         where = f"survey.{e.field}"
         if e.field == "region":
