@@ -68,6 +68,7 @@ class CertifiedClosest:
         half = 0.5 * (self._hi - self._lo)
         large = half.max(axis=1) > _LARGE_M
         self._large = np.flatnonzero(large)
+        self._large_lo, self._large_hi = self._lo[self._large], self._hi[self._large]  # gathered once, not per bin
         self._small = np.flatnonzero(~large)
         self._tree = cKDTree(0.5 * (self._lo + self._hi)[self._small])
         # the bins examined so far: sorted packed keys, and per (bin row, face) the certificate per side
@@ -91,8 +92,8 @@ class CertifiedClosest:
             f = self._small[np.asarray(cand, np.int64)]
             rows.append(np.full(f.size, k))
             faces.append(f)
-        big = self._large  # those near any of the bins first, then bin by bin
-        big = big[np.all((self._lo[big] <= hi.max(axis=0)) & (self._hi[big] >= lo.min(axis=0)), axis=1)]
+        # the large faces near any of the bins first, then bin by bin
+        big = self._large[np.all((self._large_lo <= hi.max(axis=0)) & (self._large_hi >= lo.min(axis=0)), axis=1)]
         meet = np.all((self._lo[big][None] <= hi[:, None]) & (self._hi[big][None] >= lo[:, None]), axis=2)
         kk, jj = np.nonzero(meet)
         rows.append(kk)
@@ -166,11 +167,12 @@ class CertifiedClosest:
         """Closed form on ``face`` for each point: ``(ok, cp, dev)``, ``ok`` where the certificate holds.
         ``seg`` (non-decreasing) groups consecutive points of one proposed face: a group whose closest
         points share a bin is certified at once from its box, the others point by point."""
-        val = np.einsum("ikj,ij->ik", self._lin[face], pts) + self._off[face]
+        # (take: several times cheaper than fancy indexing rows of (F, 4, 3))
+        val = np.einsum("ikj,ij->ik", self._lin.take(face, axis=0), pts) + self._off.take(face, axis=0)
         dev = val[:, 0]  # and the three edge distances [m]
         ad = np.abs(dev)
         ok = (np.minimum(np.minimum(val[:, 1], val[:, 2]), val[:, 3]) > ad + self.tol_m) & (2.0 * ad <= self.margin_m)
-        cp = pts - dev[:, None] * self.model.face_normals_T[face]
+        cp = pts - dev[:, None] * self.model.face_normals_T.take(face, axis=0)
         if not ok.any():
             return ok, cp, dev
         start = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
@@ -227,10 +229,11 @@ class CertifiedClosest:
         if rest.size:
             cp[rest], face[rest] = self.model.closest(pts_T[rest], with_ids=True)[::3]
         self.queried += len(q)
-        nrm = self.model.face_normals_T[face]
+        nrm = self.model.face_normals_T.take(face, axis=0)
         # a queried point whose closest point lies inside its triangle: the same plane in float64 (Open3D
         # answers in float32); on an edge or a vertex Open3D's point
-        val = np.einsum("ikj,ij->ik", self._lin[face[q]], pts_T[q]) + self._off[face[q]]
+        fq = face[q]
+        val = np.einsum("ikj,ij->ik", self._lin.take(fq, axis=0), pts_T[q]) + self._off.take(fq, axis=0)
         inside = np.minimum(np.minimum(val[:, 1], val[:, 2]), val[:, 3]) > 0.0
         dev[q] = np.where(inside, val[:, 0], np.einsum("ij,ij->i", pts_T[q] - cp[q], nrm[q]))
         cp[q[inside]] = pts_T[q[inside]] - val[inside, :1] * nrm[q[inside]]
