@@ -29,6 +29,8 @@ Queried points whose closest point lies inside its triangle get the same closed 
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -85,13 +87,12 @@ class CertifiedClosest:
                        axis=1) - (1 << 20)
         lo = ijk * self.bin_m - self.margin_m
         hi = (ijk + 1) * self.bin_m + self.margin_m
-        rows, faces = [], []
         c = 0.5 * (lo + hi)
         r = 0.5 * self.bin_m + self.margin_m + _LARGE_M
-        for k, cand in enumerate(self._tree.query_ball_point(c, r, p=np.inf)):
-            f = self._small[np.asarray(cand, np.int64)]
-            rows.append(np.full(f.size, k))
-            faces.append(f)
+        cand = self._tree.query_ball_point(c, r, p=np.inf)
+        size = np.fromiter(map(len, cand), np.int64, len(cand))
+        rows = [np.repeat(np.arange(len(cand)), size)]
+        faces = [self._small[np.fromiter(itertools.chain.from_iterable(cand), np.int64, int(size.sum()))]]
         # the large faces near any of the bins first, then bin by bin
         big = self._large[np.all((self._large_lo <= hi.max(axis=0)) & (self._large_hi >= lo.min(axis=0)), axis=1)]
         meet = np.all((self._lo[big][None] <= hi[:, None]) & (self._hi[big][None] >= lo[:, None]), axis=2)
@@ -99,7 +100,7 @@ class CertifiedClosest:
         rows.append(kk)
         faces.append(big[jj])
         k, f = np.concatenate(rows), np.concatenate(faces)
-        keep = np.all((self._lo[f] <= hi[k]) & (self._hi[f] >= lo[k]), axis=1)
+        keep = np.all((self._lo.take(f, axis=0) <= hi[k]) & (self._hi.take(f, axis=0) >= lo[k]), axis=1)
         return k[keep], f[keep], lo, hi
 
     def _add_bins(self, keys: np.ndarray) -> None:
@@ -115,18 +116,18 @@ class CertifiedClosest:
         fa, gb = f[a], f[b]
         other = fa != gb
         a, fa, gb, kb = a[other], fa[other], gb[other], k[a[other]]
-        w = self._fv[gb] - self.v0[fa][:, None, :]  # (P, 3 vertices, 3)
-        nrm = self.model.face_normals_T[fa]
+        w = self._fv.take(gb, axis=0) - self.v0.take(fa, axis=0)[:, None, :]  # (P, 3 vertices, 3)
+        nrm = self.model.face_normals_T.take(fa, axis=0)
         hgt = np.einsum("pvj,pj->pv", w, nrm)
-        b1, b2 = np.einsum("pvj,pj->pv", w, self.g1[fa]), np.einsum("pvj,pj->pv", w, self.g2[fa])
-        sig = np.stack([1.0 - b1 - b2, b1, b2], axis=2) * self.h[fa][:, None, :]  # (P, vertex, edge) [m]
+        b1, b2 = np.einsum("pvj,pj->pv", w, self.g1.take(fa, axis=0)), np.einsum("pvj,pj->pv", w, self.g2.take(fa, axis=0))
+        sig = np.stack([1.0 - b1 - b2, b1, b2], axis=2) * self.h.take(fa, axis=0)[:, None, :]  # (P, vertex, edge) [m]
         beside = np.any(sig.max(axis=1) <= self.tol_m, axis=1)
         bad_minus = ~(beside | (hgt.min(axis=1) >= -self.tol_m))
         bad_plus = ~(beside | (hgt.max(axis=1) <= self.tol_m))
         # per (bin, f, side): the box of the other faces that are neither behind nor beside f, cut to the
         # grown bin (a point of the mesh within the margin of cp lies in it if on such a face)
         n = len(k)
-        g_lo, g_hi = np.maximum(self._lo[gb], lo[kb]), np.minimum(self._hi[gb], hi[kb])
+        g_lo, g_hi = np.maximum(self._lo.take(gb, axis=0), lo[kb]), np.minimum(self._hi.take(gb, axis=0), hi[kb])
         box = np.empty((n, 2, 2, 3))  # (pair, side -/+, lo/hi, xyz)
         box[:, :, 0], box[:, :, 1] = np.inf, -np.inf
         for si, bad in enumerate((bad_minus, bad_plus)):
@@ -218,9 +219,9 @@ class CertifiedClosest:
         for side in (left, right):
             if rest.size == 0:
                 break
-            ok, c, d = self._try(pts_T[rest], face[side[rest]], side[rest])
-            hit = rest[ok]
-            cp[hit], dev[hit], face[hit] = c[ok], d[ok], face[side[rest]][ok]
+            f = face[side[rest]]
+            ok, c, d = self._try(pts_T[rest], f, side[rest])
+            cp[rest], dev[rest], face[rest] = c, d, f  # those not certified are answered again below
             rest = rest[~ok]
         self.certified += n - len(q) - len(rest)
         queried = anchor.copy()

@@ -170,7 +170,8 @@ class ProfilePlacer:
             return
         k = self.stride
         good = prof.quality[::k] > 0
-        self._batch.append((prof.t, prof.pts_S[::k][good], a, b))
+        pts = prof.pts_S[::k]
+        self._batch.append((prof.t, pts if good.all() else pts[good], a, b))
         if len(self._batch) >= self.batch_profiles:
             self._flush()
 
@@ -198,7 +199,6 @@ class ProfilePlacer:
         rng = pts_S[:, 2]
         # the later state's position covariance in T: the covariance after the profile
         P_T = self._C_TO @ np.array([b.P[IDX_P, IDX_P] for b in sb]) @ self._C_TO.T
-        P = np.repeat(P_T, n_of, axis=0)
         if self.certified is not None:
             cp, nrm, dev, _ = self.certified.closest(pts, n_of)
             u = pts - o
@@ -210,7 +210,12 @@ class ProfilePlacer:
             dev = np.einsum("ij,ij->i", pts - cp, nrm)
             u = pts - o
             u /= np.sqrt(np.einsum("ij,ij->i", u, u))[:, None]
-        sig_n = np.sqrt(np.einsum("ni,nij,nj->n", nrm, P, nrm))
+        # n.P.n term by term in einsum's order (the same bits), without a (N, 3, 3) copy of each profile's P
+        s2 = np.zeros(len(pts))
+        for i in range(3):
+            for j in range(3):
+                s2 += nrm[:, i] * np.repeat(P_T[:, i, j], n_of) * nrm[:, j]
+        sig_n = np.sqrt(s2)
         cos_inc = -np.einsum("ij,ij->i", u, nrm)
         self._done.append((pts, cp, nrm, t, dev, cos_inc, rng, sig_n))
 
