@@ -70,7 +70,8 @@ class CertifiedClosest:
         half = 0.5 * (self._hi - self._lo)
         large = half.max(axis=1) > _LARGE_M
         self._large = np.flatnonzero(large)
-        self._large_lo, self._large_hi = self._lo[self._large], self._hi[self._large]  # gathered once, not per bin
+        # their boxes' bounds as contiguous rows (3, L), gathered once, not per new bin
+        self._large_lo, self._large_hi = self._lo[self._large].T.copy(), self._hi[self._large].T.copy()
         self._small = np.flatnonzero(~large)
         self._tree = cKDTree(0.5 * (self._lo + self._hi)[self._small])
         # the bins examined so far: sorted packed keys, and per (bin row, face) the certificate per side
@@ -93,8 +94,12 @@ class CertifiedClosest:
         size = np.fromiter(map(len, cand), np.int64, len(cand))
         rows = [np.repeat(np.arange(len(cand)), size)]
         faces = [self._small[np.fromiter(itertools.chain.from_iterable(cand), np.int64, int(size.sum()))]]
-        # the large faces near any of the bins first, then bin by bin
-        big = self._large[np.all((self._large_lo <= hi.max(axis=0)) & (self._large_hi >= lo.min(axis=0)), axis=1)]
+        # the large faces near any of the bins first (axis by axis), then bin by bin
+        h_all, l_all = hi.max(axis=0), lo.min(axis=0)
+        near_all = np.ones(self._large.size, bool)
+        for a in range(3):
+            near_all &= (self._large_lo[a] <= h_all[a]) & (self._large_hi[a] >= l_all[a])
+        big = self._large[near_all]
         meet = np.all((self._lo[big][None] <= hi[:, None]) & (self._hi[big][None] >= lo[:, None]), axis=2)
         kk, jj = np.nonzero(meet)
         rows.append(kk)
