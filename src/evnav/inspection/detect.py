@@ -70,6 +70,28 @@ def _pairs(grid: CellGrid, dst: np.ndarray, src: np.ndarray, radius_m: float) ->
     return sm["i"], src[sm["j"]]
 
 
+_PAIRS_PER_PASS = 1_000_000  # neighbour pairs summed per pass (~25 MB of pairs)
+
+
+def _neighbour_sums(grid: CellGrid, dst: np.ndarray, src: np.ndarray, radius_m: float, feat: np.ndarray) -> np.ndarray:
+    """Per ``dst`` cell the sum of the rows of ``feat`` (one per ``src`` cell) over the ``src`` cells within
+    ``radius_m``: a sparse product of the pairs (COO: no sort). The ``dst`` cells go in slabs (key order) of
+    about :data:`_PAIRS_PER_PASS` pairs, each its own tree against one tree of ``src``: a cell's pairs come
+    in the ``src`` tree's order whatever the ``dst`` tree (the dual traversal takes a node's lesser side
+    first), so the sums are the same to the bit as in one pass, without gigabytes of pairs at once (the
+    as-built plane: 63 M pairs on survey-patch, 2-3x the time in one pass)."""
+    from scipy.sparse import coo_matrix
+
+    per_disc = np.pi * radius_m**2 / grid.size_m**2
+    n_pass = max(1, int(np.ceil(len(dst) * min(per_disc, len(src)) / _PAIRS_PER_PASS)))
+    tree = cKDTree(grid.centre_T[src])
+    out = np.empty((len(dst), feat.shape[1]))
+    for part in np.array_split(np.arange(len(dst)), n_pass):
+        sm = cKDTree(grid.centre_T[dst[part]]).sparse_distance_matrix(tree, radius_m, output_type="ndarray")
+        out[part] = coo_matrix((np.ones(len(sm)), (sm["i"], sm["j"])), shape=(len(part), len(src))) @ feat
+    return out
+
+
 def median_reference(grid: CellGrid, mean: np.ndarray, weight: np.ndarray, radius_m: float,
                      max_cells: int = 400) -> np.ndarray:
     """Per cell, the median of the cell means of weight > 0 within ``radius_m`` (robust to damage covering
@@ -108,8 +130,6 @@ def plane_reference(grid: CellGrid, mean: np.ndarray, weight: np.ndarray, radius
     ``w, w c, w c c^T, w y, w y c, w y^2, 1`` (``c`` the centres less their mean, ``y`` the means), then with
     ``d = c_j - c_i``: ``sum w d = S1 - S0 c_i``, ``sum w d d^T = S2 - S1 c_i^T - c_i S1^T + S0 c_i c_i^T``,
     ``sum w y d = Y1 - Y0 c_i`` projected on the tangent basis; the residual's ``sum w e^2 = YY - 2 x.b + x^T A x``."""
-    from scipy.sparse import coo_matrix
-
     e1, e2 = tangent_basis(grid.normal_T)
     dst = np.flatnonzero(np.isfinite(mean) & (True if at is None else at))
     src = np.flatnonzero((weight > 0) & np.isfinite(mean))
@@ -118,17 +138,13 @@ def plane_reference(grid: CellGrid, mean: np.ndarray, weight: np.ndarray, radius
     lev = np.full(grid.n, np.nan)
     if src.size < 6:
         return (val, grad, rms, lev) if leverage else (val, grad, rms)
-    k, j = _pairs(grid, dst, src, radius_m)
     m = len(dst)
     c = grid.centre_T[src] - grid.centre_T[src].mean(axis=0)
     w, y = weight[src], mean[src]
     wc, wy = w[:, None] * c, w * y
     iu = ([0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2])
     feat = np.column_stack([w, wc, wc[:, iu[0]] * c[:, iu[1]], wy, wy[:, None] * c, wy * y, np.ones(len(src))])
-    row_of = np.zeros(grid.n, np.int64)
-    row_of[src] = np.arange(len(src))
-    col = row_of[j]  # j is a src cell: its row in feat
-    S = coo_matrix((np.ones(len(k)), (k, col)), shape=(m, len(src))) @ feat  # COO: no sort of the pairs
+    S = _neighbour_sums(grid, dst, src, radius_m, feat)
     S0, S1, Y0, Y1, YY, cnt = S[:, 0], S[:, 1:4], S[:, 10], S[:, 11:14], S[:, 14], S[:, 15]
     S2 = np.empty((m, 3, 3))
     S2[:, iu[0], iu[1]] = S[:, 4:10]
