@@ -42,9 +42,15 @@ def good_points(pts: PlacedPoints, max_incidence_deg: float, range_m: tuple[floa
     return (pts.cos_inc >= np.cos(np.radians(max_incidence_deg))) & (pts.range >= range_m[0]) & (pts.range <= range_m[1])
 
 
+_CHUNK = 1 << 18  # points a pass: the keys' (N, 3) temporaries stay small (13.5 M points on a survey)
+
+
 def point_cells(grid: CellGrid, pts: PlacedPoints) -> np.ndarray:
     """Cell index of each point (its closest model point's voxel), -1 outside the region."""
-    return grid.index(pack(voxel_keys(pts.cp_T, grid.size_m)))
+    out = np.empty(pts.n, np.int64)
+    for a in range(0, pts.n, _CHUNK):
+        out[a:a + _CHUNK] = grid.index(pack(voxel_keys(pts.cp_T[a:a + _CHUNK], grid.size_m)))
+    return out
 
 
 def cell_map(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray, min_density_per_mm2: float) -> CellMap:
