@@ -21,7 +21,7 @@ from evnav.inspection.detect import CREASE_DEG, Detection, detect, merge, near, 
 from evnav.inspection.near import NearWindow, register_near_features
 from evnav.inspection.placement import PlacedPoints, ProfilePlacer
 from evnav.inspection.relief import context_cells, drop_relief_bumps
-from evnav.inspection.strips import StripCorrection, register_strips, step_rms, strip_labels
+from evnav.inspection.strips import StripCorrection, label_ranges, register_strips, step_rms, strip_labels
 from evnav.inspection.surface_map import CellMap, Gap, cell_map, gaps, good_points, point_cells
 from evnav.messages import LaserProfile, NavState
 
@@ -172,7 +172,7 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
             near_ok &= ~near(grid, steps, min(p.near_clear_m, p.step_clear_m))
     strips: list[StripCorrection] = []
     if p.register_strips and strip_starts_s is not None and len(strip_starts_s) > 1 and pts.n:
-        pts, strips = register_strips(grid, pts, idx, good, strip_labels(pts.t, strip_starts_s), smooth,
+        pts, strips = register_strips(grid, pts, idx, good, labels, smooth,
                                       starts_s=sorted(strip_starts_s), knot_s=p.strip_knot_s,
                                       sigma_offset_m=p.strip_sigma_offset_m, sigma_tilt_rad=p.strip_sigma_tilt_rad)
         idx = point_cells(grid, pts)
@@ -276,7 +276,8 @@ def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.nda
     relative to the features, :mod:`evnav.inspection.near`), a group's cells of ``near_ok`` whose points of
     it are all registered are tested too; ``info["tested_cells"]`` the cells any group tested; ``veto``
     :func:`evnav.inspection.detect.detect`'s (each group's candidates before its merge)."""
-    def tested(m: np.ndarray) -> np.ndarray:  # the cells the points m are tested in
+    def tested(m: np.ndarray, idx: np.ndarray, registered: np.ndarray | None) -> np.ndarray:
+        """The cells the points ``m`` are tested in."""
         if near_ok is None:
             return smooth
         sel = m & (idx >= 0)
@@ -284,10 +285,13 @@ def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.nda
         n_reg = np.bincount(idx[sel & registered], minlength=grid.n)
         return smooth | (near_ok & (n_all > 0) & (n_reg == n_all))
 
-    def detect_over(m: np.ndarray) -> tuple[list[Detection], dict]:  # the points m against their own reference
-        cs = cell_map(grid, pts, idx, m, p.min_density_per_mm2)
-        sm = tested(m)
-        f, inf = detect(grid, pts, idx, m, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
+    def detect_over(m: np.ndarray, a: int = 0, b: int | None = None) -> tuple[list[Detection], dict]:
+        """The points ``m`` of the span ``[a, b)`` of the points against their own reference."""
+        span = slice(a, b)
+        sub = PlacedPoints(**{k: getattr(pts, k)[span] for k in PlacedPoints.__dataclass_fields__})
+        cs = cell_map(grid, sub, idx[span], m, p.min_density_per_mm2)
+        sm = tested(m, idx[span], None if registered is None else registered[span])
+        f, inf = detect(grid, sub, idx[span], m, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
                         bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=sm,
                         leverage=p.reference_leverage, veto=veto)
         inf["tested_cells"] = sm
@@ -295,17 +299,16 @@ def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.nda
 
     if labels is None:  # one reference over all the points
         return detect_over(sure)
-    groups = [sure & (labels == k) for k in np.unique(labels)]
     found, info = [], {"damaged_mask": np.zeros(grid.n, bool), "residual_m": np.full(pts.n, np.nan),
                        "s_ref_pt_m": np.full(pts.n, np.nan), "tested_cells": smooth.copy()}
     s_ref, s_pt, w = [], [], []
-    for m in groups:
-        f, inf = detect_over(m)
+    for k, a, b in label_ranges(labels):  # each strip over its span of the points (the same points, in order)
+        f, inf = detect_over(sure[a:b] & (labels[a:b] == k), a, b)
         info["tested_cells"] |= inf["tested_cells"]
         found.append(f)
         info["damaged_mask"] |= inf["damaged_mask"]
         t = np.isfinite(inf["residual_m"])
-        info["residual_m"][t], info["s_ref_pt_m"][t] = inf["residual_m"][t], inf["s_ref_pt_m"][t]
+        info["residual_m"][a:b][t], info["s_ref_pt_m"][a:b][t] = inf["residual_m"][t], inf["s_ref_pt_m"][t]
         if np.isfinite(inf["sigma_ref_m"]) and t.any():
             s_ref.append(inf["sigma_ref_m"])
             s_pt.append(inf.get("sigma_point_m", np.nan))

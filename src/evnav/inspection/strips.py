@@ -57,6 +57,18 @@ def strip_labels(t: np.ndarray, starts_s) -> np.ndarray:
     return np.maximum(np.searchsorted(s, t, side="right") - 1, 0)
 
 
+def label_ranges(labels: np.ndarray) -> list[tuple[int, int, int]]:
+    """``(label, start, stop)`` for each label present, in label order: the span ``[start, stop)`` of the
+    points that holds all of that label's (one run each when the points are in time order, as a flight's
+    strips are), so that the per-strip passes go over their span, not over every point."""
+    if len(labels) == 0:
+        return []
+    cut = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    first, stop = np.r_[0, cut], np.r_[cut, len(labels)]
+    lab = labels[first]
+    return [(int(k), int(first[lab == k].min()), int(stop[lab == k].max())) for k in np.unique(lab)]
+
+
 def _cell_sums(idx: np.ndarray, dev: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
     return np.bincount(idx, minlength=m).astype(float), np.bincount(idx, dev, m)
 
@@ -106,10 +118,12 @@ def register_strips(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np
     ref_n, ref_s = np.zeros(m), np.zeros(m)
     prev = None  # the strip before's (count, sum) before and after its correction
     out = []
-    for k in np.unique(labels):
-        sel = labels == k
-        use = sel & inr
-        n_k, s_k = _cell_sums(idx[use], dev[use], m)
+    for k, a, b in label_ranges(labels):
+        sel = labels[a:b] == k
+        s = slice(a, b) if sel.all() else a + np.flatnonzero(sel)  # the strip's points (a view when one run)
+        use = inr[s]
+        i_use = idx[s][use]
+        n_k, s_k = _cell_sums(i_use, dev[s][use], m)
         with np.errstate(invalid="ignore", divide="ignore"):
             both = usable & (n_k >= min_cell_points) & (ref_n >= min_cell_points)
             r = ref_s[both] / ref_n[both] - s_k[both] / n_k[both]
@@ -123,11 +137,11 @@ def register_strips(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np
             e1 /= np.linalg.norm(e1)
             e2 = np.cross(n0, e1)
             lever = np.cross(c - x0, nc)
-            tk = pts.t[sel]
+            tk = pts.t[s]
             nk = max(1, int(np.ceil((tk.max() - tk.min()) / knot_s))) + 1 if knot_s > 0 else 1
             knots = np.linspace(tk.min(), tk.max(), nk) if nk > 1 else np.array([tk.min()])
             with np.errstate(invalid="ignore", divide="ignore"):
-                t_c = (np.bincount(idx[use], pts.t[use], m) / n_k)[both]
+                t_c = (np.bincount(i_use, tk[use], m) / n_k)[both]
             H = _hats(t_c, knots) if nk > 1 else np.ones((len(r), 1))
             A = np.column_stack([H * (nc @ n0)[:, None], lever @ e1, lever @ e2])
             prior = None
@@ -137,14 +151,15 @@ def register_strips(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np
                     D[j, j:j + 3] = (1.0, -2.0, 1.0)
                 prior = D
             sol = _fit(A, r, np.r_[np.full(nk, sigma_offset_m), sigma_tilt_rad, sigma_tilt_rad], prior)
-            off = (_hats(pts.t[sel], knots) if nk > 1 else np.ones((int(sel.sum()), 1))) @ sol[:nk]
+            off = (_hats(tk, knots) if nk > 1 else np.ones((len(tk), 1))) @ sol[:nk]
             x = np.array([float(np.mean(sol[:nk])), sol[nk], sol[nk + 1]])
-            dx = off[:, None] * n0 + np.cross(x[1] * e1 + x[2] * e2, pts_T[sel] - x0)
-            dn = np.einsum("ij,ij->i", dx, pts.normal_T[sel])
-            dev[sel] += dn
-            pts_T[sel] += dx
-            cp_T[sel] += dx - dn[:, None] * pts.normal_T[sel]
-        n_a, s_a = _cell_sums(idx[use], dev[use], m)
+            nrm = pts.normal_T[s]
+            dx = off[:, None] * n0 + np.cross(x[1] * e1 + x[2] * e2, pts_T[s] - x0)
+            dn = np.einsum("ij,ij->i", dx, nrm)
+            dev[s] += dn
+            pts_T[s] += dx
+            cp_T[s] += dx - dn[:, None] * nrm
+        n_a, s_a = _cell_sums(i_use, dev[s][use], m)
         before = after = float("nan")
         if prev is not None:
             before = _step(prev[0], prev[1], n_k, s_k, usable, min_cell_points)
