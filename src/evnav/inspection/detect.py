@@ -88,7 +88,8 @@ def _neighbour_sums(grid: CellGrid, dst: np.ndarray, src: np.ndarray, radius_m: 
     out = np.empty((len(dst), feat.shape[1]))
     for part in np.array_split(np.arange(len(dst)), n_pass):
         sm = cKDTree(grid.centre_T[dst[part]]).sparse_distance_matrix(tree, radius_m, output_type="ndarray")
-        out[part] = coo_matrix((np.ones(len(sm)), (sm["i"], sm["j"])), shape=(len(part), len(src))) @ feat
+        ij = (sm["i"].astype(np.int32), sm["j"].astype(np.int32))  # COO's own index type: no check of them
+        out[part] = coo_matrix((np.ones(len(sm)), ij), shape=(len(part), len(src))) @ feat
     return out
 
 

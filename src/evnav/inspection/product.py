@@ -22,7 +22,7 @@ from evnav.inspection.near import NearWindow, register_near_features
 from evnav.inspection.placement import PlacedPoints, ProfilePlacer
 from evnav.inspection.relief import context_cells, drop_relief_bumps
 from evnav.inspection.strips import StripCorrection, label_ranges, register_strips, step_rms, strip_labels
-from evnav.inspection.surface_map import CellMap, Gap, cell_map, gaps, good_points, point_cells
+from evnav.inspection.surface_map import CellMap, Gap, cell_map, dev_stats, gaps, good_points, point_cells
 from evnav.messages import LaserProfile, NavState
 
 
@@ -289,9 +289,9 @@ def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.nda
         """The points ``m`` of the span ``[a, b)`` of the points against their own reference."""
         span = slice(a, b)
         sub = PlacedPoints(**{k: getattr(pts, k)[span] for k in PlacedPoints.__dataclass_fields__})
-        cs = cell_map(grid, sub, idx[span], m, p.min_density_per_mm2)
+        n, mean, std = dev_stats(grid, sub, idx[span], m)[:3]
         sm = tested(m, idx[span], None if registered is None else registered[span])
-        f, inf = detect(grid, sub, idx[span], m, cs.mean_dev, cs.std_dev, cs.good, radius_m=p.neighbourhood_m,
+        f, inf = detect(grid, sub, idx[span], m, mean, std, n, radius_m=p.neighbourhood_m,
                         bin_m=p.bin_m, reg_m=p.registration_m, z_min=p.z_min, min_bins=p.min_bins, smooth=sm,
                         leverage=p.reference_leverage, veto=veto)
         inf["tested_cells"] = sm

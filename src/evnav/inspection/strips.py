@@ -99,7 +99,10 @@ def _fit(A: np.ndarray, r: np.ndarray, sigma: np.ndarray, smooth: np.ndarray | N
 def _hats(t: np.ndarray, knots: np.ndarray) -> np.ndarray:
     """``(N, J)`` piecewise-linear hat functions of ``t`` on ``knots`` (constant beyond the ends)."""
     eye = np.eye(len(knots))
-    return np.column_stack([np.interp(t, knots, eye[j]) for j in range(len(knots))])
+    out = np.empty((len(t), len(knots)))  # filled column by column: no column_stack copy of a strip's points
+    for j in range(len(knots)):
+        out[:, j] = np.interp(t, knots, eye[j])
+    return out
 
 
 def register_strips(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray, labels: np.ndarray,

@@ -53,20 +53,29 @@ def point_cells(grid: CellGrid, pts: PlacedPoints) -> np.ndarray:
     return out
 
 
-def cell_map(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray, min_density_per_mm2: float) -> CellMap:
+def dev_stats(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray):
+    """Per cell the count of the points ``good`` in it, their mean deviation and its spread [m] (NaN where
+    none): the detector's cell statistics (:func:`cell_map` without incidence, range and coverage); also
+    the points' mask ``good`` and in the region, and their cells."""
     m = grid.n
-    inr = idx >= 0
-    count = np.bincount(idx[inr], minlength=m).astype(float)
-    g = inr & good
+    g = (idx >= 0) & good
     ig = idx[g]
     n = np.bincount(ig, minlength=m).astype(float)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.bincount(ig, pts.dev[g], m) / n
         var = np.bincount(ig, (pts.dev[g] - mean[ig]) ** 2, m) / np.maximum(n - 1, 1)
+    return n, mean, np.sqrt(var), g, ig
+
+
+def cell_map(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray, min_density_per_mm2: float) -> CellMap:
+    m = grid.n
+    count = np.bincount(idx[idx >= 0], minlength=m).astype(float)
+    n, mean, std, g, ig = dev_stats(grid, pts, idx, good)
+    with np.errstate(invalid="ignore", divide="ignore"):
         inc = np.bincount(ig, np.degrees(np.arccos(np.clip(pts.cos_inc[g], -1, 1))), m) / n
         rng = np.bincount(ig, pts.range[g], m) / n
     density = n / (grid.area_m2 * 1e6)
-    return CellMap(count, n, mean, np.sqrt(var), inc, rng, density, density >= min_density_per_mm2)
+    return CellMap(count, n, mean, std, inc, rng, density, density >= min_density_per_mm2)
 
 
 def gaps(grid: CellGrid, covered: np.ndarray, min_area_m2: float) -> list[Gap]:
