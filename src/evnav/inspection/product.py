@@ -189,7 +189,7 @@ def build_product(model: ShapeModel, p: InspectionParams, region: Region | None,
             relief_dropped.extend(dropped)
             return kept
     found, info = find_damage(grid, pts, idx, sure, smooth, p, labels if p.detect_per_strip else None,
-                              near_ok, reg_pt, veto)
+                              near_ok, reg_pt, veto, keep_points=keep_detail)
     found, below = decide(found, p.report_depth_min_m)
     # as-built: a local plane of the cell means over asbuilt_radius (a low-pass without the bias a
     # plain mean has at a swath's edge on a sloping field), the damaged cells left out
@@ -267,7 +267,8 @@ def raised_cells(model: ShapeModel, grid: CellGrid, height_m: float = 0.005, dep
 
 def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.ndarray, smooth: np.ndarray,
                 p: InspectionParams, labels: np.ndarray | None = None, near_ok: np.ndarray | None = None,
-                registered: np.ndarray | None = None, veto=None) -> tuple[list[Detection], dict]:
+                registered: np.ndarray | None = None, veto=None, *,
+                keep_points: bool = True) -> tuple[list[Detection], dict]:
     """Detections and :func:`detect`'s map-level numbers over the points ``sure``; with ``labels`` (each
     point's strip) each strip is tested against its own reference (its own pose error: the step between
     strips, which the registration leaves at 0.2-0.3 mm, never enters a plane or a bin) and the strips'
@@ -275,7 +276,8 @@ def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.nda
     ``near_ok`` (cells clear of the features by the registered mask) and ``registered`` (per point: placed
     relative to the features, :mod:`evnav.inspection.near`), a group's cells of ``near_ok`` whose points of
     it are all registered are tested too; ``info["tested_cells"]`` the cells any group tested; ``veto``
-    :func:`evnav.inspection.detect.detect`'s (each group's candidates before its merge)."""
+    :func:`evnav.inspection.detect.detect`'s (each group's candidates before its merge); ``keep_points``
+    False: per strip no ``residual_m``, ``s_ref_pt_m`` over every point (two floats a point, diagnostics)."""
     def tested(m: np.ndarray, idx: np.ndarray, registered: np.ndarray | None) -> np.ndarray:
         """The cells the points ``m`` are tested in."""
         if near_ok is None:
@@ -299,8 +301,9 @@ def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.nda
 
     if labels is None:  # one reference over all the points
         return detect_over(sure)
-    found, info = [], {"damaged_mask": np.zeros(grid.n, bool), "residual_m": np.full(pts.n, np.nan),
-                       "s_ref_pt_m": np.full(pts.n, np.nan), "tested_cells": smooth.copy()}
+    found, info = [], {"damaged_mask": np.zeros(grid.n, bool), "tested_cells": smooth.copy()}
+    if keep_points:
+        info.update(residual_m=np.full(pts.n, np.nan), s_ref_pt_m=np.full(pts.n, np.nan))
     s_ref, s_pt, w = [], [], []
     for k, a, b in label_ranges(labels):  # each strip over its span of the points (the same points, in order)
         f, inf = detect_over(sure[a:b] & (labels[a:b] == k), a, b)
@@ -308,7 +311,8 @@ def find_damage(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, sure: np.nda
         found.append(f)
         info["damaged_mask"] |= inf["damaged_mask"]
         t = np.isfinite(inf["residual_m"])
-        info["residual_m"][a:b][t], info["s_ref_pt_m"][a:b][t] = inf["residual_m"][t], inf["s_ref_pt_m"][t]
+        if keep_points:
+            info["residual_m"][a:b][t], info["s_ref_pt_m"][a:b][t] = inf["residual_m"][t], inf["s_ref_pt_m"][t]
         if np.isfinite(inf["sigma_ref_m"]) and t.any():
             s_ref.append(inf["sigma_ref_m"])
             s_pt.append(inf.get("sigma_point_m", np.nan))

@@ -56,7 +56,8 @@ def strip_labels(t: np.ndarray, starts_s) -> np.ndarray:
     s = np.sort(np.asarray(starts_s, float))
     if len(t) > 1 and np.all(t[1:] >= t[:-1]):  # in time order (a flight's points): runs between the starts
         first = np.searchsorted(t, s, side="left")  # t[i] >= s[k] exactly from i = first[k] on
-        return np.maximum(np.repeat(np.arange(-1, len(s)), np.diff(np.r_[0, first, len(t)])), 0)
+        lab = np.repeat(np.arange(-1, len(s)), np.diff(np.r_[0, first, len(t)]))
+        return np.maximum(lab, 0, out=lab)
     return np.maximum(np.searchsorted(s, t, side="right") - 1, 0)
 
 

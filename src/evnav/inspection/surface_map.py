@@ -56,24 +56,33 @@ def point_cells(grid: CellGrid, pts: PlacedPoints) -> np.ndarray:
 def dev_stats(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray):
     """Per cell the count of the points ``good`` in it, their mean deviation and its spread [m] (NaN where
     none): the detector's cell statistics (:func:`cell_map` without incidence, range and coverage); also
-    the points' mask ``good`` and in the region, and their cells."""
+    the points' mask (``good`` and in the region), their cells and a free buffer of one float each."""
     m = grid.n
     g = (idx >= 0) & good
     ig = idx[g]
     n = np.bincount(ig, minlength=m).astype(float)
+    buf = pts.dev[g]
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.bincount(ig, pts.dev[g], m) / n
-        var = np.bincount(ig, (pts.dev[g] - mean[ig]) ** 2, m) / np.maximum(n - 1, 1)
-    return n, mean, np.sqrt(var), g, ig
+        mean = np.bincount(ig, buf, m) / n
+        for a in range(0, len(buf), _CHUNK):  # (dev - mean)^2 in place: no temporaries over every point
+            part = buf[a:a + _CHUNK]
+            part -= mean[ig[a:a + _CHUNK]]
+            np.square(part, out=part)
+        var = np.bincount(ig, buf, m) / np.maximum(n - 1, 1)
+    return n, mean, np.sqrt(var), g, ig, buf
 
 
 def cell_map(grid: CellGrid, pts: PlacedPoints, idx: np.ndarray, good: np.ndarray, min_density_per_mm2: float) -> CellMap:
     m = grid.n
     count = np.bincount(idx[idx >= 0], minlength=m).astype(float)
-    n, mean, std, g, ig = dev_stats(grid, pts, idx, good)
+    n, mean, std, g, ig, buf = dev_stats(grid, pts, idx, good)
     with np.errstate(invalid="ignore", divide="ignore"):
-        inc = np.bincount(ig, np.degrees(np.arccos(np.clip(pts.cos_inc[g], -1, 1))), m) / n
-        rng = np.bincount(ig, pts.range[g], m) / n
+        np.compress(g, pts.cos_inc, out=buf)
+        for a in range(0, len(buf), _CHUNK):  # the incidence [deg] in place
+            part = buf[a:a + _CHUNK]
+            np.degrees(np.arccos(np.clip(part, -1, 1, out=part), out=part), out=part)
+        inc = np.bincount(ig, buf, m) / n
+        rng = np.bincount(ig, np.compress(g, pts.range, out=buf), m) / n
     density = n / (grid.area_m2 * 1e6)
     return CellMap(count, n, mean, std, inc, rng, density, density >= min_density_per_mm2)
 
