@@ -126,9 +126,11 @@ class CertifiedClosest:
         hgt = np.einsum("pvj,pj->pv", w, nrm)
         b1, b2 = np.einsum("pvj,pj->pv", w, self.g1.take(fa, axis=0)), np.einsum("pvj,pj->pv", w, self.g2.take(fa, axis=0))
         sig = np.stack([1.0 - b1 - b2, b1, b2], axis=2) * self.h.take(fa, axis=0)[:, None, :]  # (P, vertex, edge) [m]
-        beside = np.any(sig.max(axis=1) <= self.tol_m, axis=1)
-        bad_minus = ~(beside | (hgt.min(axis=1) >= -self.tol_m))
-        bad_plus = ~(beside | (hgt.max(axis=1) <= self.tol_m))
+        # the reductions over 3 vertices pairwise (numpy's axis reductions of length 3 cost several times more)
+        edge = np.maximum(np.maximum(sig[:, 0], sig[:, 1]), sig[:, 2]) <= self.tol_m  # (P, edge)
+        beside = edge[:, 0] | edge[:, 1] | edge[:, 2]
+        bad_minus = ~(beside | (np.minimum(np.minimum(hgt[:, 0], hgt[:, 1]), hgt[:, 2]) >= -self.tol_m))
+        bad_plus = ~(beside | (np.maximum(np.maximum(hgt[:, 0], hgt[:, 1]), hgt[:, 2]) <= self.tol_m))
         # per (bin, f, side): the box of the other faces that are neither behind nor beside f, cut to the
         # grown bin (a point of the mesh within the margin of cp lies in it if on such a face)
         n = len(k)
