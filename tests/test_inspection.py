@@ -208,7 +208,7 @@ def test_survey_simulated_and_replayed_register_the_same_strips(tmp_path):
 
     cfg = resolve_scenario("survey-patch", {"duration_s": 150.0, "recording.enabled": True,
                                             "survey.region.box_max_T": [2.3, 0.35, 3.1],
-                                            "survey.start_T": [2.1, 0.075, 2.0]})
+                                            "survey.start_T": [2.1, 0.075, 2.0], "survey.strip_overrun_mm": 0.0})
     ins = run(cfg, out_dir=tmp_path / "sim", report=False, plots=False).summary["inspection"]
     assert ins["strips_registered_n"] >= 1 and ins["strips_n"] >= 2
     rep = replay(tmp_path / "sim" / "recording.mcap", out_dir=tmp_path / "rep", plots=False, report=False)
