@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import pickle
 import sys
@@ -32,18 +31,11 @@ ARRAYS = ("asbuilt", "mean_dev", "std_dev", "count", "covered", "tested", "dev",
 
 def run(folder: Path, repeats: int, out: Path | None) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from evnav.inspection.factory import inspection_params, inspection_region, strip_starts
-    from evnav.inspection.files import read_points_npz
+    from evnav.inspection.factory import inspection_region
     from evnav.inspection.product import build_product
-    from evnav.sim.build import build
-    from strip_trade import _config
+    from strip_trade import saved_flight
 
-    saved = json.loads((folder / "summary.json").read_text())
-    cfg = _config(saved.get("scenario", "survey-patch"), saved["seed"], {})
-    setup = build(cfg)
-    pts, n_prof, n_unpl = read_points_npz(folder / "points.npz")
-    starts = strip_starts(json.loads((folder / "pieces.json").read_text()))
-    p = inspection_params(cfg.inspection, (setup.rig.range_min_m, setup.rig.range_max_m))
+    cfg, setup, pts, n_prof, n_unpl, starts, p = saved_flight(folder)
     wall, cpu = [], []
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()

@@ -62,19 +62,28 @@ def _variant(base, text: str):
     return replace(base, **kw)
 
 
-def product(folder: Path, variants: list[str], show_strips: bool) -> None:
-    from evnav.inspection.factory import inspection_params, inspection_region, strip_starts
+def saved_flight(folder: Path):
+    """What the product of a folder written by ``fly`` needs: the scenario's config and world rebuilt from its
+    seed, the placed points with the profile counts, the plan's strip starts and the inspection settings."""
+    from evnav.inspection.factory import inspection_params, strip_starts
     from evnav.inspection.files import read_points_npz
-    from evnav.inspection.product import build_product
     from evnav.sim.build import build
-    from evnav.sim.run import score
 
     saved = json.loads((folder / "summary.json").read_text())
     cfg = _config(saved.get("scenario", "survey-patch"), saved["seed"], {})
     setup = build(cfg)
     pts, n_prof, n_unpl = read_points_npz(folder / "points.npz")
     starts = strip_starts(json.loads((folder / "pieces.json").read_text()))
-    base = inspection_params(cfg.inspection, (setup.rig.range_min_m, setup.rig.range_max_m))
+    return cfg, setup, pts, n_prof, n_unpl, starts, inspection_params(cfg.inspection, (setup.rig.range_min_m,
+                                                                                       setup.rig.range_max_m))
+
+
+def product(folder: Path, variants: list[str], show_strips: bool) -> None:
+    from evnav.inspection.factory import inspection_region
+    from evnav.inspection.product import build_product
+    from evnav.sim.run import score
+
+    cfg, setup, pts, n_prof, n_unpl, starts, base = saved_flight(folder)
     for text in variants:
         t0 = time.perf_counter()
         res = build_product(setup.model, _variant(base, text), inspection_region(cfg.survey.region), pts, n_prof,
