@@ -261,8 +261,8 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
             for _ in range(levels - 1):
                 h /= 5.0
                 g = _grid(np.full(2, 2.0 * h), h)
-                xs = np.concatenate([xc + g for xc in x]) if x else np.zeros((0, 2))
-                sc2, poses2 = _scores(model, sub, fit.T_TB, B, xs, o_B, tau_m) if x else ([], [])
+                xs = np.concatenate([xc + g for xc in x])  # never empty: cells holds the grid's best
+                sc2, poses2 = _scores(model, sub, fit.T_TB, B, xs, o_B, tau_m)
                 n_hyp += len(xs)
                 for c in range(len(x)):
                     k = c * len(g) + int(np.argmin(sc2[c * len(g):(c + 1) * len(g)]))

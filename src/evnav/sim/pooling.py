@@ -121,15 +121,6 @@ def _num(v) -> float:
     return float("nan") if v is None else float(v)
 
 
-def _allowance_rms(sums: list[dict]) -> float:
-    """RMS of the depth errors over their allowance (``score_sums.depth_allowance_sq``, per depth error);
-    NaN when a run's sums predate it or there is no depth error."""
-    n = sum(s["depth_n"] for s in sums)
-    if not n or any("depth_allowance_sq" not in s for s in sums):
-        return float("nan")
-    return float(np.sqrt(sum(_num(s["depth_allowance_sq"]) for s in sums) / n))
-
-
 def inspection_statistics(inspections: list[dict]) -> dict:
     """The runs' ``inspection`` scores (:func:`evnav.sim.inspection_score.score_inspection`) pooled:
     counts summed, false alarms over the summed area, RMS from the summed squares, ``pod_by_size``
@@ -139,9 +130,12 @@ def inspection_statistics(inspections: list[dict]) -> dict:
     area = float(sum(_num(s["region_area_m2"]) for s in sums))
     fa = int(sum(s["false_alarms_n"] for s in sums))
 
-    def rms(key):
+    def rms(key, sq=None):
+        """From the summed squares ``sq`` (default ``{key}_sq_mm2``) over ``{key}_n``; NaN when nothing was
+        summed or a run's sums lack ``sq`` (written before it)."""
         n = sum(s[f"{key}_n"] for s in sums)
-        return float(np.sqrt(sum(_num(s[f"{key}_sq_mm2"]) for s in sums) / n)) if n else float("nan")
+        sq = sq or f"{key}_sq_mm2"
+        return float(np.sqrt(sum(_num(s.get(sq)) for s in sums) / n)) if n else float("nan")
 
     with_tested = bool(inspections) and all("tested" in s for s in sums)
     bins: dict[tuple, list[int]] = {}
@@ -166,7 +160,7 @@ def inspection_statistics(inspections: list[dict]) -> dict:
     return {"runs": len(inspections), "defects_n": int(size.size), "true_positives": int(hit.sum()),
             "missed_n": int((~hit).sum()), "false_alarms_n": fa, "region_area_m2": area,
             "false_alarms_per_m2": fa / area if area > 0 else float("nan"), "depth_err_rms_mm": rms("depth"),
-            "depth_err_allowance_rms": _allowance_rms(sums),
+            "depth_err_allowance_rms": rms("depth", "depth_allowance_sq"),
             "position_err_rms_mm": rms("position"), "asbuilt_err_rms_mm": rms("asbuilt"),
             "pod_by_size": [{"d_min_mm": k[0], "d_max_mm": k[1], "depth_min_mm": k[2], "n": c[0], "detected": c[1],
                              **({"n_tested": c[2], "detected_tested": c[3]} if with_tested else {})}
