@@ -202,3 +202,32 @@ def test_a_feature_caught_from_a_wrong_start_does_not_narrow_the_search():
     foot = frames.apply(acq.result.T_TB, c[None])[0] - frames.apply(T_true, c[None])[0]
     assert abs(foot[0]) < 2e-3, foot  # and it is the true bar's, not the low bar's 80 mm away
     assert np.abs(_observed_error(acq.result, T_true)).max() < 2e-3
+
+
+def _plate_and_rail(x_r, width=0.04, z0=0.1, height=0.025):
+    """A plate (top z = 0) and a rail across the track (along y) at ``x_r`` [m], its top at ``z0 + height``
+    [m], standing off the plate with nothing beneath it (posts left out)."""
+    plate = trimesh.creation.box((2.0, 1.0, 0.1))
+    plate.apply_translation((0.0, 0.0, -0.05))
+    rail = trimesh.creation.box((width, 1.0, height))
+    rail.apply_translation((x_r, 0.0, z0 + 0.5 * height))
+    m = trimesh.util.concatenate([plate, rail])
+    return ShapeModel(m.vertices, m.faces)
+
+
+def test_points_the_prior_puts_under_a_rail_still_give_a_standoff_guess():
+    """The scan sees the bare plate; the prior, 70 mm along the track from it (its standoff known to
+    3 mm), puts the stripe under a rail 0.125 m up, so every line of sight at the prior ends on the rail
+    125 mm before its point (survey-patch's strip ends, docs/survey.md sec. 12). The standoff guesses
+    come from the surfaces behind the rail: the plate is found where the scan saw it."""
+    model = _plate_and_rail(0.01)
+    pts, T_true = _scan(model, _plate_pose)
+    T0 = T_true.copy()
+    T0[0, 3] += 0.07
+    cov = np.diag([0.05**2, 0.05**2, 0.003**2] + [np.radians(1.0) ** 2] * 3)
+    d0 = sight_offsets(model, pts, [T0], KW["view_origin_B"])[0]
+    assert np.all(np.abs(d0 + 0.125) < 2e-3)  # the rail's top, 125 mm before every point
+    acq = acquire(model, pts, T0, cov, match_kwargs=KW)
+    assert acq.result is not None, acq.reason
+    assert acq.resolved >= 2  # standoff and the tilt across the track, from the plate
+    assert np.abs(_observed_error(acq.result, T_true)).max() < 1e-3

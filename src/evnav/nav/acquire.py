@@ -5,7 +5,10 @@ gate is 5 cm and a feature pulls only once its points overlap it. When the prior
 
 1. **Standoff.** Each point's offset along its line of sight from the sensor to the first model
    surface on that line (:func:`sight_offsets`); every peak of their histogram holding a share of
-   the points is a standoff guess (a rail top 0.125 m above the skin makes one).
+   the points is a standoff guess (a rail top 0.125 m above the skin makes one). If none lies within
+   the prior, each line whose first surface ends it well before its point is followed on through the
+   surfaces behind (:func:`_offsets_behind`): a prior off along the track can put the points in the
+   shadow of a rail they were seen beside.
 2. **Surface fit.** From each guess the matcher with a narrow gate fits the surface, not the
    features: standoff and tilts. Its information spans the directions ``U`` the surface fixes.
 3. **Search.** The prior conditioned on those directions, ``Σ_c = Σ − Σ U (Uᵀ Σ U)⁻¹ Uᵀ Σ``, keeps
@@ -85,6 +88,33 @@ def sight_offsets(model, pts_B: np.ndarray, poses: list, origin_B=(0.0, 0.0, 0.0
     u_T = np.einsum("kij,nj->kni", C, u_B)
     t_hit = model.cast_rays(np.repeat(o_T, len(r), axis=0), u_T.reshape(-1, 3))[0]
     return np.asarray(t_hit, float).reshape(len(poses), -1) - r
+
+
+def _offsets_behind(model, pts_B: np.ndarray, T_TB: np.ndarray, origin_B: np.ndarray, d: np.ndarray,
+                    max_abs_m: float, max_hits: int = 4, step_m: float = 1e-3) -> np.ndarray:
+    """The offsets ``d`` (N,) of :func:`sight_offsets` at ``T_TB``, each line whose first surface lies more
+    than ``max_abs_m`` [m] before its point followed on through further surfaces (at most ``max_hits``,
+    back faces skipped) to the first within ``max_abs_m`` of it or beyond it."""
+    u_B = pts_B - origin_B
+    r = np.sqrt(np.einsum("ij,ij->i", u_B, u_B))
+    C = T_TB[:3, :3]
+    o_T = C @ origin_B + T_TB[:3, 3]
+    u_T = (u_B / r[:, None]) @ C.T
+    out = np.array(d, dtype=float)
+    t = out + r  # range of the surface met so far along each line
+    todo = np.flatnonzero(np.isfinite(out) & (out < -max_abs_m))
+    for _ in range(max_hits):
+        if todo.size == 0:
+            break
+        start = t[todo] + step_m
+        dt, nrm, _ = model.cast_rays(o_T + start[:, None] * u_T[todo], u_T[todo])
+        t[todo] = start + np.asarray(dt, float)
+        front = np.einsum("ij,ij->i", np.asarray(nrm, float), u_T[todo]) < 0  # NaN for a miss: not front
+        hit = np.isfinite(t[todo])
+        out[todo[hit & front]] = t[todo[hit & front]] - r[todo[hit & front]]
+        out[todo[~hit]] = np.inf
+        todo = todo[hit & ((~front) | (out[todo] < -max_abs_m))]
+    return out
 
 
 def fit_score(d: np.ndarray, tau_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -227,9 +257,13 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
     o_B = np.asarray(kw.get("view_origin_B", np.zeros(3)), dtype=float)
     o_B = o_B if o_B.shape == (3,) else o_B.mean(axis=0)
 
-    # 1. standoff guesses
-    guesses = standoff_guesses(sight_offsets(model, pts, [T0], o_B)[0], n, min_share=standoff_share,
-                               max_abs_m=n_sigma * sig_a + 2.0 * fit_gate_m)
+    # 1. standoff guesses; if none, from the surfaces behind the first ones (a rail's shadow)
+    max_abs = n_sigma * sig_a + 2.0 * fit_gate_m
+    d0 = sight_offsets(model, pts, [T0], o_B)[0]
+    guesses = standoff_guesses(d0, n, min_share=standoff_share, max_abs_m=max_abs)
+    if not guesses:
+        guesses = standoff_guesses(_offsets_behind(model, pts, T0, o_B, d0, max_abs), n, min_share=standoff_share,
+                                   max_abs_m=max_abs)
     # 2.-3. surface fit from each guess, coarse grid along the surface, then a finer one around its best cells
     starts: list = []
     n_hyp = 0
