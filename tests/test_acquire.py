@@ -231,3 +231,27 @@ def test_points_the_prior_puts_under_a_rail_still_give_a_standoff_guess():
     assert acq.result is not None, acq.reason
     assert acq.resolved >= 2  # standoff and the tilt across the track, from the plate
     assert np.abs(_observed_error(acq.result, T_true)).max() < 1e-3
+
+
+def test_points_on_a_rail_the_prior_has_moved_away_are_found_on_it():
+    """The scan sees a rail's top, 0.125 m above the plate; the prior, 70 mm along the track (its standoff
+    known to 3 mm), has no rail under the stripe, so every line of sight ends on the plate 125 mm beyond its
+    point (bad-start seeds 4, 7 and 33 at t = 14-17 s). The plate fits the tilts, the search runs at the
+    prior's standoff and finds the rail; a solution slid down onto the plate (the standoff 125 mm off) is
+    not a pick."""
+    model = _plate_and_rail(-0.06, width=0.1)
+    pts, T_true = _scan(model, _plate_pose)
+    T0 = T_true.copy()
+    T0[0, 3] += 0.07
+    cov = np.diag([0.05**2, 0.05**2, 0.003**2] + [np.radians(1.0) ** 2] * 3)
+    d0 = sight_offsets(model, pts, [T0], KW["view_origin_B"])[0]
+    assert np.all(np.abs(d0 - 0.125) < 2e-3)  # the plate, 125 mm beyond every point
+    acq = acquire(model, pts, T0, cov, match_kwargs=KW)
+    assert acq.result is not None, acq.reason
+    assert acq.resolved >= 2
+    assert np.abs(_observed_error(acq.result, T_true)).max() < 1e-3
+    assert abs(acq.result.T_TB[2, 3] - T_true[2, 3]) < 2e-3  # on the rail: the standoff the prior had
+    # a prior that rules the rail out (70 mm off at sigma 10 mm along the track): no pick, not the plate
+    tight = np.diag([0.01**2, 0.05**2, 0.003**2] + [np.radians(1.0) ** 2] * 3)
+    acq = acquire(model, pts, T0, tight, match_kwargs=KW)
+    assert acq.result is None or abs(acq.result.T_TB[2, 3] - T_true[2, 3]) < 2e-3, acq.reason

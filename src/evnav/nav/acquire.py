@@ -220,7 +220,7 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
             step_m: float = 0.02, max_hypotheses: int = 600, n_refine: int = 4, tau_m: float = 0.003,
             min_share: float = 0.9, margin: float = 0.05, same_m: float = 0.01, score_points: int = 300,
             standoff_share: float = 0.1, fit_gate_m: float = 0.02, levels: int = 3,
-            res_m: float = 0.005, pin_sigma_m: float | None = None) -> Acquisition:
+            res_m: float = 0.005, pin_sigma_m: float | None = None, max_lift_m: float = 0.3) -> Acquisition:
     """Match body points ``pts_B`` (N, 3) [m] to ``model`` (``closest`` and ``cast_rays``) from guesses
     spanning the prior pose ``T_TB0`` (4×4) with covariance ``cov_T`` (6×6 of ``[dp_T (m), dtheta_B
     (rad)]``); the steps are in the module docstring.
@@ -231,7 +231,8 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
     ``max_hypotheses``; ``tau_m`` [m] the fit tolerance; ``margin`` the score a rival must lose by;
     ``same_m`` [m] (z units) the difference in observed directions below which two solutions are one;
     ``score_points`` the subsample scored per guess; ``standoff_share`` the share a standoff peak needs;
-    ``pin_sigma_m`` [m] the σ a direction pinned by the search gets (default ``res_m``).
+    ``pin_sigma_m`` [m] the σ a direction pinned by the search gets (default ``res_m``); ``max_lift_m`` [m]
+    the highest raised surface (above the one the prior's lines of sight end on) the points may lie on.
     Raises ``ValueError`` for malformed input.
     """
     pts = np.asarray(pts_B, dtype=float)
@@ -264,15 +265,25 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
     if not guesses:
         guesses = standoff_guesses(_offsets_behind(model, pts, T0, o_B, d0, max_abs), n, min_share=standoff_share,
                                    max_abs_m=max_abs)
+    lifts = [0.0] * len(guesses)
+    if not guesses:  # points on a raised surface (a rail top) that the prior put elsewhere: the surface below
+        # them fits the tilts, and the search along the surface runs at the prior's standoff
+        guesses = [m for m in standoff_guesses(d0, n, min_share=standoff_share, max_abs_m=max_lift_m) if m > max_abs]
+        lifts = guesses
     # 2.-3. surface fit from each guess, coarse grid along the surface, then a finer one around its best cells
     starts: list = []
     n_hyp = 0
     fit_starts = [T0.copy() for _ in guesses]
     for Tg, m in zip(fit_starts, guesses):
         Tg[:3, 3] += m * a0
-    for fit in match_scans(model, pts, fit_starts, **{**kw, "reject_m": fit_gate_m}):  # one query per iteration
+    fits = match_scans(model, pts, fit_starts, **{**kw, "reject_m": fit_gate_m})  # one query per iteration
+    for fit, lift in zip(fits, lifts):
         if fit.n_inliers == 0:
             continue
+        if lift:
+            T = fit.T_TB.copy()
+            T[:3, 3] -= lift * a0
+            fit = replace(fit, T_TB=T)
         for surface_only in (False, True):  # conditioned on all the fit observed, and on its surface part
             B, sig, _ = _slide(fit, cov_z, c_B, surface_only=surface_only)
             step = step_m
@@ -317,6 +328,11 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
     results = [r for r in match_scans(model, pts, starts, **kw) if r.n_inliers > 0]
     if not results:
         return Acquisition(None, (), 0, n_hyp, "no guess converged")
+    if any(lifts):  # from a raised surface's guess the match can slide down onto the surface below (the
+        # standoff 0.125 m off): a solution the prior rules out along the look axis is dropped
+        results = [r for r in results if abs(a0 @ (r.T_TB[:3, 3] - T0[:3, 3])) <= max_abs]
+        if not results:
+            return Acquisition(None, (), 0, n_hyp, "every solution lies outside the prior along the look axis")
     score, share, rms = fit_score(sight_offsets(model, pts, [r.T_TB for r in results], o_B), tau_m)
     cands = sorted((Candidate(float(a), float(b), float(c), r) for a, b, c, r in zip(score, share, rms, results)),
                    key=lambda c: c.score)
