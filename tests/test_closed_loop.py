@@ -198,11 +198,12 @@ def test_bad_start_seed5_keeps_its_along_track_velocity(margin):
     keep = e["t"] >= SETTLE_S
     inside = np.mean(np.abs(e["pos_err_O"][keep]) <= 3.0 * e["sigma_pos_O"][keep], axis=0)
     margin("z_O fraction inside 3 sigma over 10-40 s", inside[2], ">=", 0.9)
-    # 17.2 mm on the machines this was first measured on; 44.2 mm on a 2-core Xeon with AVX-512 (2026-12-18, on
-    # a898666 and after, the same at +-1e-12 and with numpy's AVX-512 kernels off): there the acquisition at
-    # t = 1 s fits 89 % of the points within 3 mm (90 % needed), so the along-track error stays ~80 mm at a
-    # sigma of 87 mm (inside 3 sigma) until the feature at t = 19 s. The divergence this test guards against
-    # (428 mm, 285 s lost) fails the 3-sigma and lost checks whichever branch the first acquisition takes.
+    # Two branches, set by the first acquisition (t = 1 s, the prior 87 mm and 2.9 deg per axis): its best fits
+    # 89-94 % of the points within 3 mm (90 % needed) as its inputs move by 1e-9 m (docs/results.md sec. 15.18).
+    # Without that pick the along-track error stays ~80 mm at a sigma of 87 mm until the feature at t = 19 s.
+    # On 04e27e9 over 13 starts (0, +-1e-12 ... +-1e-5): 38.6-44.7 mm on 8 (0 and +-1e-12 among them on a
+    # 2-core AVX-512 Xeon), 7.6-27.6 mm on 5; 17.2 mm where first measured. The divergence this test guards
+    # against (428 mm, 285 s lost) fails the 3-sigma and lost checks whichever branch the first acquisition takes.
     margin("along-track (z_O) error RMS over 10-40 s [m]", np.sqrt(np.mean(e["pos_err_O"][keep, 2] ** 2)), "<",
            0.06)
     margin("time lost over 10-40 s [share]", np.mean(np.asarray(r.log["nav"]["status"])[keep] == "lost"), "<=", 0.0)
@@ -259,14 +260,17 @@ def test_paper_scenario_short(margin):
     s = _check_common(r, 60, margin, pos_inside=(0.95,) * 3, att_inside=(0.95,) * 3)
     e = r.log["err"]
     keep = e["t"] >= SETTLE_S
-    # 15.6 mm where first measured; 92.4 mm on a 2-core Xeon with AVX-512 (2026-12-18, on a898666 and after, the
-    # same at +-1e-12): there no fix carries the axis from t = 14 s to 32 s and the along-track error reaches
-    # 241 mm at a sigma of 113 mm (2.1 sigma) before the feature at 32 s takes it back; honest, but this
-    # bound is the accuracy the paper's IMU gives between features, not a guarantee (issue 13)
+    # On seed 1 the filter starts 62.7 ug off in the accelerometer bias along the track (x_B), against the
+    # HG9900's 25 ug (2.5 sigma), so the along-track error is 2.8 sigma at t = 14 s, after a rail has blocked
+    # the camera's view of the stripe for 1 s; whether the next fixes carry the axis sets the branch. On 04e27e9 over 13 starts (0, +-1e-12 ...
+    # +-1e-5): 12.8-15.3 mm on the 8 that reach this check, 91.9-92.4 mm on 0 and +-1e-12 on a 2-core AVX-512
+    # Xeon (no fix carries the axis from 14 s to 32 s, 241 mm at a sigma of 113 mm); 15.6 mm where first
+    # measured. At +3e-6 and +1e-5 the fraction inside 3 sigma along the track is 0.940 and 0.942, below the
+    # 0.95 asked (docs/results.md sec. 15.18).
     margin("position error RMS over 10-60 s [m]", np.sqrt(np.mean(np.sum(e["pos_err_O"][keep] ** 2, axis=1))), "<",
            0.12)
     margin("NEES mean over 30-60 s", np.mean(e["nees"][e["t"] >= 30.0]), "<", 30.0)
     margin("longest stretch beyond 3 sigma [s]", s["nav"]["beyond_3sigma_max_s"], "<=", 10.0)
-    # 0 s where first measured; 2 s on the AVX-512 Xeon (t = 14-16 s: a window with too few points, then no
-    # standoff guess), before the feature at 32 s
+    # 0-2 s over the 13 starts (t = 14-16 s: the blocked window, then an acquisition that finds only the skin
+    # below the rail the stripe is on)
     margin("time lost [s]", s["nav"]["time_in_state_s"]["lost"], "<=", 3.0)
