@@ -8,7 +8,9 @@ gate is 5 cm and a feature pulls only once its points overlap it. When the prior
    the points is a standoff guess (a rail top 0.125 m above the skin makes one). If none lies within
    the prior, each line whose first surface ends it well before its point is followed on through the
    surfaces behind (:func:`_offsets_behind`): a prior off along the track can put the points in the
-   shadow of a rail they were seen beside.
+   shadow of a rail they were seen beside. If still none, a peak up to ``max_lift_m`` beyond the
+   points (they lie on a rail the prior has moved away) gives the surface fit, which is then set back
+   to the prior's standoff; solutions outside the prior along the look axis are then dropped.
 2. **Surface fit.** From each guess the matcher with a narrow gate fits the surface, not the
    features: standoff and tilts. Its information spans the directions ``U`` the surface fixes.
 3. **Search.** The prior conditioned on those directions, ``Σ_c = Σ − Σ U (Uᵀ Σ U)⁻¹ Uᵀ Σ``, keeps
@@ -245,7 +247,7 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
     if cov.shape != (6, 6) or not np.isfinite(cov).all() or np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() <= 0:
         raise ValueError(f"acquire: cov_T must be a finite positive definite 6x6 matrix, got shape {cov.shape}")
     for name, v in (("n_sigma", n_sigma), ("step_m", step_m), ("tau_m", tau_m), ("margin", margin),
-                    ("same_m", same_m), ("fit_gate_m", fit_gate_m)):
+                    ("same_m", same_m), ("fit_gate_m", fit_gate_m), ("max_lift_m", max_lift_m)):
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"acquire: {name} must be > 0, got {v!r}")
     kw = {"max_iter": 30, **(match_kwargs or {})}
