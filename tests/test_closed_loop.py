@@ -262,11 +262,11 @@ def test_paper_scenario_short(margin):
     keep = e["t"] >= SETTLE_S
     # On seed 1 the filter starts 62.7 ug off in the accelerometer bias along the track (x_B), against the
     # HG9900's 25 ug (2.5 sigma), so the along-track error is 2.8 sigma at t = 14 s, after a rail has blocked
-    # the camera's view of the stripe for 1 s; whether the next fixes carry the axis sets the branch. On 04e27e9 over 13 starts (0, +-1e-12 ...
-    # +-1e-5): 12.8-15.3 mm on the 8 that reach this check, 91.9-92.4 mm on 0 and +-1e-12 on a 2-core AVX-512
-    # Xeon (no fix carries the axis from 14 s to 32 s, 241 mm at a sigma of 113 mm); 15.6 mm where first
-    # measured. At +3e-6 and +1e-5 the fraction inside 3 sigma along the track is 0.940 and 0.942, below the
-    # 0.95 asked (docs/results.md sec. 15.18).
+    # the camera's view of the stripe for 1 s; whether the next fixes carry the axis sets the branch. On 04e27e9
+    # over 13 starts (0, +-1e-12 ... +-1e-5): 12.8-15.3 mm on the 8 that reach this check, 91.9-92.4 mm on 0 and
+    # +-1e-12 on a 2-core AVX-512 Xeon (no fix carries the axis from 14 s to 32 s, 241 mm at a sigma of 113 mm);
+    # 15.6 mm where first measured. At +3e-6 and +1e-5 the fraction inside 3 sigma along the track is 0.940 and
+    # 0.942, below the 0.95 asked (docs/results.md sec. 15.18).
     margin("position error RMS over 10-60 s [m]", np.sqrt(np.mean(np.sum(e["pos_err_O"][keep] ** 2, axis=1))), "<",
            0.12)
     margin("NEES mean over 30-60 s", np.mean(e["nees"][e["t"] >= 30.0]), "<", 30.0)
