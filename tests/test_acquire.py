@@ -173,12 +173,13 @@ def test_bad_input():
 
 
 def _plate_with(bars):
-    """A plate (top z = 0) with bars across the track: ``bars`` of (x [m], width [m], height [m])."""
+    """A plate (top z = 0) with bars across the track: ``bars`` of (x [m], width [m], height [m]) on the
+    plate, or (x, width, height, bottom [m]) standing off it with nothing beneath (a rail, posts left out)."""
     parts = [trimesh.creation.box((2.0, 1.0, 0.1))]
     parts[0].apply_translation((0.0, 0.0, -0.05))
-    for x, w, h in bars:
+    for x, w, h, *z0 in bars:
         b = trimesh.creation.box((w, 1.0, h))
-        b.apply_translation((x, 0.0, 0.5 * h))
+        b.apply_translation((x, 0.0, (z0[0] if z0 else 0.0) + 0.5 * h))
         parts.append(b)
     m = trimesh.util.concatenate(parts)
     return ShapeModel(m.vertices, m.faces)
@@ -204,23 +205,12 @@ def test_a_feature_caught_from_a_wrong_start_does_not_narrow_the_search():
     assert np.abs(_observed_error(acq.result, T_true)).max() < 2e-3
 
 
-def _plate_and_rail(x_r, width=0.04, z0=0.1, height=0.025):
-    """A plate (top z = 0) and a rail across the track (along y) at ``x_r`` [m], its top at ``z0 + height``
-    [m], standing off the plate with nothing beneath it (posts left out)."""
-    plate = trimesh.creation.box((2.0, 1.0, 0.1))
-    plate.apply_translation((0.0, 0.0, -0.05))
-    rail = trimesh.creation.box((width, 1.0, height))
-    rail.apply_translation((x_r, 0.0, z0 + 0.5 * height))
-    m = trimesh.util.concatenate([plate, rail])
-    return ShapeModel(m.vertices, m.faces)
-
-
 def test_points_the_prior_puts_under_a_rail_still_give_a_standoff_guess():
     """The scan sees the bare plate; the prior, 70 mm along the track from it (its standoff known to
     3 mm), puts the stripe under a rail 0.125 m up, so every line of sight at the prior ends on the rail
     125 mm before its point (survey-patch's strip ends, docs/survey.md sec. 12). The standoff guesses
     come from the surfaces behind the rail: the plate is found where the scan saw it."""
-    model = _plate_and_rail(0.01)
+    model = _plate_with([(0.01, 0.04, 0.025, 0.1)])  # a rail's top 0.125 m up
     pts, T_true = _scan(model, _plate_pose)
     T0 = T_true.copy()
     T0[0, 3] += 0.07
@@ -239,7 +229,7 @@ def test_points_on_a_rail_the_prior_has_moved_away_are_found_on_it():
     point (bad-start seeds 4, 7 and 33 at t = 14-17 s). The plate fits the tilts, the search runs at the
     prior's standoff and finds the rail; a solution slid down onto the plate (the standoff 125 mm off) is
     not a pick."""
-    model = _plate_and_rail(-0.06, width=0.1)
+    model = _plate_with([(-0.06, 0.1, 0.025, 0.1)])
     pts, T_true = _scan(model, _plate_pose)
     T0 = T_true.copy()
     T0[0, 3] += 0.07
