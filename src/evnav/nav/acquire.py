@@ -81,15 +81,21 @@ def sight_offsets(model, pts_B: np.ndarray, poses: list, origin_B=(0.0, 0.0, 0.0
     each body point to the first model surface on it, for each pose ``T_TB`` (positive: the surface
     lies beyond the point; ``inf`` where the line meets nothing). As the sensor ranges, so a point on
     a rail's side face is seen where the sensor saw it."""
+    o_T, u_T, r = _sight_lines(pts_B, poses, origin_B)
+    t_hit = model.cast_rays(np.repeat(o_T, len(r), axis=0), u_T.reshape(-1, 3))[0]
+    return np.asarray(t_hit, float).reshape(len(poses), -1) - r
+
+
+def _sight_lines(pts_B: np.ndarray, poses: list, origin_B) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The lines of sight of :func:`sight_offsets`: origins ``(K, 3)`` and unit directions ``(K, N, 3)`` in T
+    for each pose, and the range ``(N,)`` [m] of each point along its line."""
     o_B = np.asarray(origin_B, dtype=float)
     u_B = pts_B - o_B
     r = np.sqrt(np.einsum("ij,ij->i", u_B, u_B))
     u_B = u_B / r[:, None]
     C = np.stack([T[:3, :3] for T in poses])
     o_T = np.einsum("kij,j->ki", C, o_B) + np.stack([T[:3, 3] for T in poses])
-    u_T = np.einsum("kij,nj->kni", C, u_B)
-    t_hit = model.cast_rays(np.repeat(o_T, len(r), axis=0), u_T.reshape(-1, 3))[0]
-    return np.asarray(t_hit, float).reshape(len(poses), -1) - r
+    return o_T, np.einsum("kij,nj->kni", C, u_B), r
 
 
 def _offsets_behind(model, pts_B: np.ndarray, T_TB: np.ndarray, origin_B: np.ndarray, d: np.ndarray,
@@ -97,11 +103,7 @@ def _offsets_behind(model, pts_B: np.ndarray, T_TB: np.ndarray, origin_B: np.nda
     """The offsets ``d`` (N,) of :func:`sight_offsets` at ``T_TB``, each line whose first surface lies more
     than ``max_abs_m`` [m] before its point followed on through further surfaces (at most ``max_hits``,
     back faces skipped) to the first within ``max_abs_m`` of it or beyond it."""
-    u_B = pts_B - origin_B
-    r = np.sqrt(np.einsum("ij,ij->i", u_B, u_B))
-    C = T_TB[:3, :3]
-    o_T = C @ origin_B + T_TB[:3, 3]
-    u_T = (u_B / r[:, None]) @ C.T
+    (o_T,), (u_T,), r = _sight_lines(pts_B, [T_TB], origin_B)
     out = np.array(d, dtype=float)
     t = out + r  # range of the surface met so far along each line
     todo = np.flatnonzero(np.isfinite(out) & (out < -max_abs_m))
