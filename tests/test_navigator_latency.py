@@ -190,3 +190,19 @@ def test_bad_fix_times_raise(world):
     with pytest.raises(ValueError, match="match_latency_s"):
         _navigator(world, -0.1)
     assert nav.apply_fix(replace(fix, t=nav.ekf.t - 0.5)).accepted  # inside the buffer: fine
+
+
+def test_a_window_the_laser_left_unfinished_is_dropped(world):
+    """Profiles stop at 1.5 s and come back at 4.5 s (a dropout): the window opened at 1.0 s is not
+    closed by the first profile after the gap, which would put its profiles, 3 s old and placed with
+    the oldest pose the history holds, at 4.5 s's reference time. The next fix is the window of
+    4.5-5.5 s's."""
+    nav = _navigator(world, 0.0)
+    fixes = []
+    for kind, msg in _inputs(world, 5.6):
+        if kind == "prof" and 1.5 <= msg.t < 4.5:
+            continue
+        rep = _feed(nav, (kind, msg))
+        if rep is not None:
+            fixes.append(rep)
+    assert [round(r.t, 6) for r in fixes] == [1.0, 5.5]  # before: [1.0, 4.5, 5.5]

@@ -171,15 +171,21 @@ class Navigator:
 
     def on_profile(self, prof: LaserProfile) -> FixReport | None:
         """Store one profile; returns the report of a fix that became ready (with no latency: the fix
-        of the scan window this profile closed). ``ValueError`` naming the field for a bad profile
-        (:meth:`LaserProfile.check`), one ahead of the navigation time or before the previous one."""
+        of the scan window this profile closed). A window that the laser left unfinished (no profile
+        for a window's length after its end) is dropped when the profiles come back, not closed with
+        them. ``ValueError`` naming the field for a bad profile (:meth:`LaserProfile.check`), one ahead
+        of the navigation time or before the previous one."""
         t_now = self.ekf.t
         prof.check()
         if prof.t > t_now + _EPS_T:
             raise ValueError(f"laser profile at t={prof.t:.6f} s is ahead of the navigation time {t_now:.6f} s")
         if self._profiles and prof.t < self._profiles[-1].t:
             raise ValueError(f"laser profile time went backwards: {prof.t:.6f} s after {self._profiles[-1].t:.6f} s")
-        if self._profiles and prof.t - self._profiles[0].t >= self.scan_window_s - _EPS_T:
+        if self._profiles and prof.t - self._profiles[0].t >= 2.0 * self.scan_window_s - _EPS_T:
+            # the laser went quiet before this window was full (a dropout): a scan closed now would put
+            # profiles from before the gap at now's reference time, as if they had just been taken
+            self._profiles = []
+        elif self._profiles and prof.t - self._profiles[0].t >= self.scan_window_s - _EPS_T:
             self._close_window()
         self._profiles.append(prof)
         return self._apply_due()
