@@ -239,6 +239,24 @@ def test_laser_dropout_seed31_along_track(margin):
            np.sqrt(np.mean(r.log["err"]["pos_err_O"][r.log["err"]["t"] >= 30.0, 2] ** 2)), "<", 0.03)
 
 
+@pytest.mark.slow
+def test_laser_dropout_the_first_fix_after_the_gap_keeps_the_pitch_sigma(margin):
+    """Issue 13 (results.md sec. 11.3): the scan window open when the laser went quiet was closed by
+    the first profile after the gap, its profiles put at the new reference time (60 s old, placed with
+    the oldest pose in the history), and its assembly sensitivity (tau = -60 s) took 60 % off the pitch
+    sigma without moving the pitch; on 100 seeds of `laser-dropout` pitch was beyond 3 sigma 8.8 % of
+    the time. Now the unfinished window is dropped. A 60 s dropout at 40-100 s, seed 4, 130 s: pitch
+    sigma 5 s after the gap over 0.5 s before it, seen 1.00 (1.00 on seeds 1-6; 0.38-0.40 before);
+    the largest |pitch error| / sigma after the gap, seen 0.94 (0.73-1.32 on seeds 1-6; 2.99 before)."""
+    r = run(resolve_scenario("laser-dropout", {"duration_s": 130, "seed": 4, "laser": {"dropouts_s": [[40, 100]]}}),
+            write=False)
+    e = r.log["err"]
+    t, err, sig = e["t"], e["att_err_B"][:, 1], e["sigma_att_B"][:, 1]
+    before, after = np.interp(99.5, t, sig), np.interp(105.0, t, sig)
+    margin("pitch sigma 5 s after the gap / before its end", after / before, ">=", 0.8)
+    margin("max |pitch error| / sigma after the gap", float(np.max(np.abs(err[t > 100]) / sig[t > 100])), "<", 2.0)
+
+
 def test_paper_scenario_flies_the_accelerometer_prediction_with_the_hg9900():
     cfg = resolve_scenario("paper")
     assert cfg.nav.prediction == "imu" and cfg.duration_s == 600
