@@ -246,8 +246,9 @@ def test_laser_dropout_the_first_fix_after_the_gap_keeps_the_pitch_sigma(margin)
     the oldest pose in the history), and its assembly sensitivity (tau = -60 s) took 60 % off the pitch
     sigma without moving the pitch; on 100 seeds of `laser-dropout` pitch was beyond 3 sigma 8.8 % of
     the time. Now the unfinished window is dropped. A 60 s dropout at 40-100 s, seed 4, 130 s: pitch
-    sigma 5 s after the gap over 0.5 s before it, seen 1.00 (1.00 on seeds 1-6; 0.38-0.40 before);
-    the largest |pitch error| / sigma after the gap, seen 0.94 (0.73-1.32 on seeds 1-6; 2.99 before)."""
+    sigma 5 s after the gap over 0.5 s before it, seen 0.9993-0.9996 (the start moved by 0, +-1e-12,
+    1e-9 and +-1e-6; 1.00 on seeds 1-6; 0.38-0.40 before); the largest |pitch error| / sigma after the
+    gap, seen 0.90-0.94 (0.73-1.32 on seeds 1-6; 2.99 before)."""
     r = run(resolve_scenario("laser-dropout", {"duration_s": 130, "seed": 4, "laser": {"dropouts_s": [[40, 100]]}}),
             write=False)
     e = r.log["err"]
