@@ -2,8 +2,9 @@
 
 A diagnosis (it reads the truth; the navigator never does). Flies one scenario with
 ``evnav.nav.eskf._pose_update`` and ``evnav.nav.navigator.scan_fix`` wrapped, then prints, for each
-fused fix in ``--t0``..``--t1`` [s]: acquired or not, its dof and NIS, the pitch σ before it and before
-the next fix, the pitch error; and for each row of the update, its innovation ``y`` [mm], the
+fused fix in ``--t0``..``--t1`` [s]: acquired or not, its dof and NIS, the σ of the attitude axis
+``--axis`` (roll, pitch or yaw about x_B, y_B, z_B; pitch by default) before it and before the next fix,
+that axis's error; and for each row of the update, its innovation ``y`` [mm], the
 predicted spread ``sqrt(S)`` split into the pose part and the assembly-sensitivity part (``fix.sens``,
 ``nav/assembly_error.py``) [mm], the noise ``sqrt(R)`` [mm], and the sensitivity's and the pose's
 parts of ``H`` times the true error state (what the model says the innovation should be) [mm].
@@ -22,6 +23,8 @@ from evnav.nav import eskf, navigator
 from evnav.nav.strapdown import NominalState
 from evnav.nav.updates import error_state, scaled_directions
 from evnav.sim.run import resolve_scenario, run
+
+AXES = ("roll", "pitch", "yaw")
 
 
 def fly(scenario: str, seed: int, seconds: float) -> tuple[list, dict, dict]:
@@ -68,9 +71,10 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--t0", type=float, default=0.0)
     ap.add_argument("--t1", type=float, default=np.inf)
+    ap.add_argument("--axis", choices=AXES, default="pitch")
     a = ap.parse_args(argv)
     ups, outs, tr = fly(a.scenario, a.seed, a.seconds)
-    pitch = IDX_TH.start + 1
+    k_ax = IDX_TH.start + AXES.index(a.axis)
     for j, (nominal, P, fix, rep, kw) in enumerate(ups):
         t = nominal.t
         if not (a.t0 <= t <= a.t1) or "H" not in rep:
@@ -79,8 +83,8 @@ def main(argv=None):
         dx = error_state(nominal, truth_at(tr, t))
         ex = outs.get(round(t, 6), {})
         print(f"t={t:6.2f} acquired={bool(ex.get('acquired'))} dof={rep['dof']} NIS={rep['nis']:.3g} "
-              f"accepted={rep['accepted']} pitch σ {np.degrees(np.sqrt(P[pitch, pitch])):.2f} -> "
-              f"{np.degrees(np.sqrt(nxt[pitch, pitch])):.2f} deg, error {np.degrees(-dx[pitch]):+.2f} deg")
+              f"accepted={rep['accepted']} {a.axis} σ {np.degrees(np.sqrt(P[k_ax, k_ax])):.3f} -> "
+              f"{np.degrees(np.sqrt(nxt[k_ax, k_ax])):.3f} deg, error {np.degrees(-dx[k_ax]):+.3f} deg")
         H, y, S = rep["H"], rep["y"], rep["S"]
         R = S - H @ P @ H.T
         d, lam, V = scaled_directions(fix.info, kw.get("info_rot_scale_m", 0.5))
