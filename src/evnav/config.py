@@ -247,6 +247,12 @@ class NavConfig(_Model):
         description="a pick's direction the match does not take back is kept when the acquisition's score of the "
                     "points worsens by this on both sides (a rail's edge; 0: dropped) [-]",
     )
+    sight_share_min: Float = Field(
+        0.85, ge=0.0, lt=1.0, json_schema_extra=EXPERT,
+        description="a tracking match is refused when fewer of its points than this share lie within 3 mm of where "
+                    "the sensor's lines of sight at the matched pose meet the model (a rail seen at one edge matched "
+                    "at its other; 0: not checked) [-]",
+    )
     max_scan_points: Int = Field(
         250, ge=100, le=200000, json_schema_extra=EXPERT,
         description="points of a scan kept for the match (subsampled; 250 lose nothing measurable against 1000 with "

@@ -94,4 +94,5 @@ def build_navigator(cfg: NavConfig, nominal: NominalState, *, imu: ImuSpec, mode
         match_latency_s=cfg.match_latency_s, acquire_sigma_m=cfg.acquire_sigma_mm * 1e-3,
         acquire_kwargs={"pin_sigma_m": cfg.acquire_pin_sigma_mm * 1e-3}, verify_sigma_m=cfg.verify_sigma_mm * 1e-3,
         verify_pick_m=cfg.verify_acquired_mm * 1e-3, verify_pick_margin=cfg.verify_acquired_margin,
+        sight_share_min=cfg.sight_share_min,
     )

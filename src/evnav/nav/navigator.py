@@ -68,6 +68,8 @@ class Navigator:
     (:func:`evnav.nav.scan_fix.scan_fix`); 0: not. ``verify_pick_margin`` [-] > 0: a pick's direction the
     matcher does not pull back along is kept when the acquisition's score of the points worsens by this
     on both sides (a rail's edge; a smooth cylinder's axis does not: docs/survey.md, sec. 8).
+    ``sight_share_min`` [-] in [0, 1): a tracking match is refused when fewer of its points lie where the
+    sensor's lines of sight at its pose meet the model (:func:`evnav.nav.scan_fix.scan_fix`); 0: not checked.
     ``match_kwargs`` go to every :func:`match_scan` on top of :data:`MATCH_DEFAULTS` and the sensor's
     position ``T_BS`` as the view origin. The defaults are the shipped configuration
     (:class:`evnav.config.NavConfig`, built by :func:`evnav.nav.factory.build_navigator`).
@@ -96,6 +98,7 @@ class Navigator:
         verify_sigma_m: float = 0.003,
         verify_pick_m: float = 0.015,
         verify_pick_margin: float = 0.05,
+        sight_share_min: float = 0.85,
     ):
         if ekf.prediction == "thrust" and thrust_model is None:
             raise ValueError("the thrust prediction needs the thrust model of the commands")
@@ -131,6 +134,9 @@ class Navigator:
         if not (np.isfinite(verify_pick_margin) and verify_pick_margin >= 0):
             raise ValueError(f"navigator verify_pick_margin must be >= 0, got {verify_pick_margin!r}")
         self.verify_pick_margin = float(verify_pick_margin)
+        if not (np.isfinite(sight_share_min) and 0.0 <= sight_share_min < 1.0):
+            raise ValueError(f"navigator sight_share_min must be in [0, 1), got {sight_share_min!r}")
+        self.sight_share_min = float(sight_share_min)
         self._fusion = DelayedFusion(ekf, thrust_model, buffer_s=self.buffer_s, checkpoint_every_s=self.scan_window_s,
                                      history_s=2.0 * self.scan_window_s + 1.0)
         self._profiles: list[LaserProfile] = []
@@ -271,7 +277,7 @@ class Navigator:
             self.model, profiles, poses, x, P_T, self.T_OT, self.T_BS, lost=self.status() == "lost",
             max_points=self.max_scan_points, match_kwargs=self.match_kwargs, acquire_sigma_m=self.acquire_sigma_m,
             acquire_kwargs=self.acquire_kwargs, verify_sigma_m=self.verify_sigma_m, verify_pick_m=self.verify_pick_m,
-            verify_pick_margin=self.verify_pick_margin,
+            verify_pick_margin=self.verify_pick_margin, sight_share_min=self.sight_share_min,
             info_rot_scale_m=kw["info_rot_scale_m"], info_eig_min=kw["info_eig_min"], assembly_errors=self.assembly_errors))
 
     def _schedule(self, due: float, outcome: ScanOutcome) -> None:

@@ -23,7 +23,7 @@ import numpy as np
 
 from evnav import frames
 from evnav.messages import IDX_P, IDX_TH, FixReport, LaserProfile, PoseFix
-from evnav.nav.acquire import acquire
+from evnav.nav.acquire import acquire, fit_score, sight_offsets
 from evnav.nav.assembly_error import assembly_sensitivity
 from evnav.nav.matching import match_scan, to_pose_fix
 from evnav.nav.scan import assemble_scan
@@ -68,7 +68,7 @@ def scan_fix(model: ShapeQueries, profiles: list[LaserProfile], poses: list, x: 
              T_OT: np.ndarray, T_BS: np.ndarray, *, lost: bool, max_points: int, match_kwargs: dict,
              acquire_sigma_m: float, acquire_kwargs: dict, verify_sigma_m: float, info_rot_scale_m: float,
              info_eig_min: float, assembly_errors: bool, verify_pick_m: float = 0.015,
-             verify_pick_margin: float = 0.05) -> ScanOutcome:
+             verify_pick_margin: float = 0.05, sight_share_min: float = 0.85) -> ScanOutcome:
     """The outcome of the scan of ``profiles`` (``poses[i] = (p_O, q_OB)`` the predicted pose at
     ``profiles[i].t``), referred to the estimate ``x`` (its time ``x.t`` [s] is the fix's), with the
     pose prior ``P_T`` (:func:`pose_prior_T`). ``T_OT`` the target's pose in O, ``T_BS`` the sensor
@@ -80,6 +80,10 @@ def scan_fix(model: ShapeQueries, profiles: list[LaserProfile], poses: list, x: 
     the pick moved by at most this along each direction it claims; the match from there must take
     back half of it (docs/survey.md, sec. 8), or the acquisition's score of the points must worsen by
     ``verify_pick_margin`` [-] at both shifted starts (0: no score check); 0: acquired picks are not verified.
+    ``sight_share_min`` [-]: a tracking match is refused when fewer of its points than this share lie within
+    the acquisition's ``tau_m`` of where the sensor's lines of sight at the matched pose first meet the model
+    (:func:`evnav.nav.acquire.sight_offsets`): points the model says the sensor cannot see from there, as
+    when a rail seen at one edge is matched at its other (docs/navigation.md, sec. 4); 0: not checked.
     The keyword dictionaries go to :func:`match_scan` and :func:`acquire`."""
     t_ref = x.t
     pts_B, _, t_pts = assemble_scan(profiles, poses, t_ref, x.p_O, x.q_OB, T_BS, max_points=max_points,
@@ -104,6 +108,12 @@ def scan_fix(model: ShapeQueries, profiles: list[LaserProfile], poses: list, x: 
         result = match_scan(model, pts_B, T_TB, **match_kwargs)
         if not result.converged:
             return ScanOutcome(no_fix(t_ref, f"match: {result.reason}", pts_B.shape[0]), {})
+        if sight_share_min > 0.0:
+            share = float(fit_score(sight_offsets(model, pts_B, [result.T_TB], T_BS[:3, 3]),
+                                    acquire_kwargs.get("tau_m", 3e-3))[1][0])
+            if share < sight_share_min:
+                return ScanOutcome(no_fix(t_ref, f"sight lines: {share:.0%} of the points where the model lets the "
+                                                 f"sensor see them (< {sight_share_min:.0%})", pts_B.shape[0]), {})
         if verify_sigma_m > 0.0:
             result, extra["verify"] = verify_match(
                 model, pts_B, T_TB, result, P_T, match_kwargs=match_kwargs,
