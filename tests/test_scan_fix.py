@@ -45,7 +45,7 @@ def test_a_match_whose_points_the_sensor_could_not_see_is_refused():
     rail's far edge, the points on its top still lie on its top and the skin points beside it lie on
     the skin under it, where the sensor cannot see: the match converges there (flat-panel's last leg,
     docs/results.md sec. 11.5). Along the sensor's lines of sight 77 % of the points are where the
-    model puts the first surface (100 % at the true pose): refused below 85 %, accepted with the check
+    model puts the first surface (100 % at the true pose): refused below 80 %, accepted with the check
     off, and the match from the true prediction is accepted with it on."""
     model = _plate_with_rail(0.03)
     good = _outcome(model, 0.0)

@@ -248,7 +248,7 @@ class NavConfig(_Model):
                     "points worsens by this on both sides (a rail's edge; 0: dropped) [-]",
     )
     sight_share_min: Float = Field(
-        0.85, ge=0.0, lt=1.0, json_schema_extra=EXPERT,
+        0.8, ge=0.0, lt=1.0, json_schema_extra=EXPERT,
         description="a tracking match is refused when fewer of its points than this share lie within 3 mm of where "
                     "the sensor's lines of sight at the matched pose meet the model (a rail seen at one edge matched "
                     "at its other; 0: not checked) [-]",
