@@ -45,14 +45,14 @@ def test_a_match_whose_points_the_sensor_could_not_see_is_refused():
     rail's far edge, the points on its top still lie on its top and the skin points beside it lie on
     the skin under it, where the sensor cannot see: the match converges there (flat-panel's last leg,
     docs/results.md sec. 11.5). Along the sensor's lines of sight 77 % of the points are where the
-    model puts the first surface (100 % at the true pose): refused below 80 %, accepted with the check
-    off, and the match from the true prediction is accepted with it on."""
+    model puts the first surface (100 % at the true pose): refused with ``sight_share_min`` 0.8,
+    accepted with the check off (the default), and the match from the true prediction is accepted with it on."""
     model = _plate_with_rail(0.03)
-    good = _outcome(model, 0.0)
+    good = _outcome(model, 0.0, sight_share_min=0.8)
     assert isinstance(good.out, PoseFix)
     np.testing.assert_allclose(good.out.p_O, _plate_pose(1.0)[:3, 3], atol=1e-4)
-    wrong = _outcome(model, 0.017)
+    wrong = _outcome(model, 0.017, sight_share_min=0.8)
     assert not isinstance(wrong.out, PoseFix) and wrong.out.reason.startswith("sight lines: 77%")
     assert "\n" not in wrong.out.reason
-    off = _outcome(model, 0.017, sight_share_min=0.0)
+    off = _outcome(model, 0.017)  # the default: not checked
     assert isinstance(off.out, PoseFix) and off.out.p_O[1] == pytest.approx(0.017, abs=1e-3)

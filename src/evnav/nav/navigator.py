@@ -98,7 +98,7 @@ class Navigator:
         verify_sigma_m: float = 0.003,
         verify_pick_m: float = 0.015,
         verify_pick_margin: float = 0.05,
-        sight_share_min: float = 0.8,
+        sight_share_min: float = 0.0,
     ):
         if ekf.prediction == "thrust" and thrust_model is None:
             raise ValueError("the thrust prediction needs the thrust model of the commands")

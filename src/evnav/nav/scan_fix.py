@@ -68,7 +68,7 @@ def scan_fix(model: ShapeQueries, profiles: list[LaserProfile], poses: list, x: 
              T_OT: np.ndarray, T_BS: np.ndarray, *, lost: bool, max_points: int, match_kwargs: dict,
              acquire_sigma_m: float, acquire_kwargs: dict, verify_sigma_m: float, info_rot_scale_m: float,
              info_eig_min: float, assembly_errors: bool, verify_pick_m: float = 0.015,
-             verify_pick_margin: float = 0.05, sight_share_min: float = 0.8) -> ScanOutcome:
+             verify_pick_margin: float = 0.05, sight_share_min: float = 0.0) -> ScanOutcome:
     """The outcome of the scan of ``profiles`` (``poses[i] = (p_O, q_OB)`` the predicted pose at
     ``profiles[i].t``), referred to the estimate ``x`` (its time ``x.t`` [s] is the fix's), with the
     pose prior ``P_T`` (:func:`pose_prior_T`). ``T_OT`` the target's pose in O, ``T_BS`` the sensor
