@@ -213,6 +213,40 @@ def test_fix_ten_sigma_away_is_rejected():
             assert x1 is x and P1 is P
 
 
+def test_gated_fix_that_agrees_with_the_earlier_one_resets_the_covariance():
+    """``reset_with``: a gated fix agreeing with an earlier gated one is fused with ``P + w w^T``,
+    ``w = P H^T (H P H^T)^-1 y``: the textbook update on that prior, its innovation covariance
+    ``S + y y^T`` (NIS ``n/(1+n)``). A fix 20 sigma off the first, or none before, stays gated."""
+    from evnav.nav.updates import _pose_update, evidence_agree
+    x = nominal()
+    P = _P0()
+    info = np.diag(1.0 / np.array([2e-3] * 3 + [1e-3] * 3) ** 2)
+    kw = dict(gate_prob=0.9999, floor_pos_m=1e-3, floor_att_rad=1e-3, info_eig_min=100.0, info_rot_scale_m=0.5)
+    z = np.array([0.3, -0.2, 0.1, 0.05, 0.02, -0.04])  # far outside the prior
+    _, _, first, _ = _pose_update(x, P, _fix(x, z, info), **kw)
+    assert not first["accepted"] and "evidence" in first
+    x1, P1, rep, A = _pose_update(x, P, _fix(x, z, info), **kw, reset_with=first["evidence"])
+    H, y, n0 = rep["H"], rep["y"], rep["reset_nis"]
+    w = P @ H.T @ np.linalg.solve(H @ P @ H.T, y)
+    assert rep["accepted"] and n0 == pytest.approx(first["nis"]) and n0 > 100
+    assert np.allclose(rep["S"], first["S"] + np.outer(y, y), rtol=1e-9, atol=0)
+    assert rep["nis"] == pytest.approx(n0 / (1 + n0), rel=1e-6) and rep["reason"].startswith("accepted after a reset")
+    xw, Pw, repw, _ = _pose_update(x, P + np.outer(w, w), _fix(x, z, info), **kw)  # the plain update on that prior
+    assert np.allclose(ek.error_state(xw, x1), 0, atol=1e-12) and np.allclose(P1, Pw, rtol=1e-9, atol=1e-18)
+    # the agreement test: the same error agrees; one 20 sigma off the first in a shared direction does not
+    ok, nis, dof = evidence_agree(first["evidence"], first["evidence"], P, 0.9999)
+    assert ok and nis < 0.01 and dof == 6  # not 0: the broad prior shrinks the first estimate a little
+    z_off = z + np.array([0.0, 0.04, 0.0, 0.0, 0.0, 0.0])
+    off = _pose_update(x, P, _fix(x, z_off, info), **kw, reset_with=first["evidence"])[2]
+    assert not off["accepted"] and off["reason"].startswith("gated")
+    assert not evidence_agree(first["evidence"], off["evidence"], P, 0.9999)[0]
+    # directions that share nothing (x only, then y only) cannot agree
+    ex, ey = np.diag([1e6, 0, 0, 0, 0, 0]), np.diag([0, 1e6, 0, 0, 0, 0])
+    e1 = _pose_update(x, P, _fix(x, z, ex), **kw)[2]["evidence"]
+    e2 = _pose_update(x, P, _fix(x, z, ey), **kw)[2]["evidence"]
+    assert evidence_agree(e1, e2, P, 0.9999) == (False, pytest.approx(float("nan"), nan_ok=True), 0)
+
+
 def test_unconverged_and_bad_fixes():
     x = nominal()
     info = np.eye(6) * 1e6

@@ -41,18 +41,18 @@ def _truth(t):
 class _Naive(Navigator):
     """The naive alternative: a late fix applied as if it had been taken when it lands."""
 
-    def _insert_fix(self, fix, bypass):
+    def _insert_fix(self, fix, bypass, reset_with=None):
         rep = self.ekf.update_pose(replace(fix, t=self.ekf.t))
         self._record_pose()
         return rep
 
 
-def _navigator(world, latency, offset=(0.004, -0.003, 0.005), cls=Navigator, sig_p=0.01, sig_th_deg=0.3,
+def _navigator(world, latency, offset=(0.004, -0.003, 0.005), cls=Navigator, sig_p=0.01, sig_th_deg=0.3, sig_v=1e-3,
                **ekf_kw):
     model, rig, T_BS = world
     lay = mini_aercam().layout
     noise = ProcessNoise(sigma_g=1e-5, sigma_a=5e-4, sigma_bg=1e-7, sigma_ba=1e-5, thrust_frac_sigma=0.03)
-    P0 = np.diag([sig_p**2] * 3 + [1e-3**2] * 3 + [np.radians(sig_th_deg) ** 2] * 3 + [1e-4**2] * 3 + [1e-6**2] * 3)
+    P0 = np.diag([sig_p**2] * 3 + [sig_v**2] * 3 + [np.radians(sig_th_deg) ** 2] * 3 + [1e-4**2] * 3 + [1e-6**2] * 3)
     x0 = NominalState.from_arrays(0.0, _truth(0.0) + np.asarray(offset), V_O, frames.dcm_to_quat(C_OB))
     # the textbook filter and the matcher's own defaults, on the plate these tests were derived on
     kw = {**TEXTBOOK, "floor_pos_m": 1e-3, "floor_att_rad": 1e-3, **ekf_kw}
@@ -206,3 +206,51 @@ def test_a_window_the_laser_left_unfinished_is_dropped(world):
         if rep is not None:
             fixes.append(rep)
     assert [round(r.t, 6) for r in fixes] == [1.0, 5.5]  # before: [1.0, 4.5, 5.5]
+
+
+def _truth_fix(t, shift=(0.0, 0.0, 0.0)):
+    """An acquired fix of the true pose (moved by ``shift`` [m]) at ``t``, seeing x, y and z."""
+    info = np.diag([1e6, 1e6, 1e6, 0.0, 0.0, 0.0])
+    return PoseFix(t=t, p_O=_truth(t) + np.asarray(shift), q_OB=frames.dcm_to_quat(C_OB), info=info, n_points=500,
+                   rms_m=3e-4, converged=True, observed=3)
+
+
+def _lost_run(world, fixes, lost=True):
+    """A navigator 36 mm off along the plate with a 2 mm prior and its velocity known to 0.1 mm/s (the
+    error is in position alone; lost if ``lost``), flown on IMU samples and commands only, with
+    ``fixes`` {t: shift} handed in as acquired fixes; their reports."""
+    nav = _navigator(world, 0.0, offset=(0.03, -0.02, 0.0), sig_p=0.002, sig_v=1e-4)
+    if lost:
+        nav.mark_lost()
+    out = []
+    for kind, msg in _inputs(world, max(fixes) + 0.05):
+        if kind == "prof":
+            continue
+        _feed(nav, (kind, msg))
+        for t, shift in fixes.items():
+            if kind == "imu" and abs(msg.t - t) < 1e-9:
+                out.append(nav.apply_fix(_truth_fix(t, shift), bypass_guard=True))
+    return nav, out
+
+
+def test_a_lost_navigator_whose_acquisitions_are_gated_resets_and_recovers(world):
+    """The filter is 36 mm off with a 2 mm prior, and lost: each acquisition sees the truth and is gated.
+    The first is kept as evidence; the second agrees with it, so the covariance is widened by the error
+    they show and the fix is fused. Without the reset the navigator stays lost with every acquisition
+    gated (flat-panel seed 39 with the sight-line check: lost for 906 s, 1.87 m off at the end)."""
+    nav, (first, second, third) = _lost_run(world, {1.0: 0, 2.0: 0, 3.0: 0})
+    assert not first.accepted and first.reason.startswith("gated") and first.nis > 100
+    assert "evidence" not in first.extra  # kept by the navigator, not reported
+    assert second.accepted and second.reason.startswith("accepted after a reset") and second.extra["reset_nis"] > 100
+    assert third.accepted and third.reason == "accepted" and nav.status() != "lost"
+    err = nav.ekf.x.p_O - _truth(nav.ekf.t)
+    assert np.all(np.abs(err) < 1e-3) and np.all(np.abs(err) < 3 * np.sqrt(np.diag(nav.ekf.P)[:3]))
+
+
+@pytest.mark.parametrize("case", ["tracking", "disagree", "stale"])
+def test_no_reset_unless_lost_with_two_agreeing_acquisitions(world, case):
+    """Not lost; or lost with the second acquisition 20 mm off the first (one of them is wrong); or with
+    the first more than three windows before: the second stays gated."""
+    fixes = {"tracking": {1.0: 0, 2.0: 0}, "disagree": {1.0: 0, 2.0: (0.0, 0.02, 0.0)}, "stale": {1.0: 0, 4.5: 0}}
+    nav, (first, second) = _lost_run(world, fixes[case], lost=case != "tracking")
+    assert not first.accepted and not second.accepted and second.reason.startswith("gated")

@@ -390,13 +390,16 @@ class ErrorStateEKF:
         if not self._thrust_pred:
             self._epoch_if_due()
 
-    def update_pose(self, fix: PoseFix, *, guard: bool = True) -> FixReport:
+    def update_pose(self, fix: PoseFix, *, guard: bool = True, reset_with: dict | None = None) -> FixReport:
         """Fuse a pose fix at the current time (the caller propagates to ``fix.t`` first);
-        ``guard=False`` skips the ambiguity guard (a fix whose ambiguity was resolved by acquisition)."""
+        ``guard=False`` skips the ambiguity guard (a fix whose ambiguity was resolved by acquisition).
+        ``reset_with``: the ``evidence`` of an earlier gated fix (in its report's ``extra``); a gated fix
+        that agrees with it widens ``P`` and is fused (:func:`evnav.nav.updates._pose_update`)."""
         self._flush()
         kw = self.update_kw if guard else {**self.update_kw, "max_prior_sigma_m": np.inf}
         self.x, self._P, rep, A = _pose_update(self.x, self._P, fix, **kw, b_fix=self.b_fix if self._b.size else None,
-                                               max_sens_sigma_m=self.update_kw["max_prior_sigma_m"])  # kept when bypassed
+                                               max_sens_sigma_m=self.update_kw["max_prior_sigma_m"],  # kept when bypassed
+                                               reset_with=reset_with)
         if A is not None:
             self._b = self._b + rep["dx"][self._B]
             self._s = self._s + rep["dx"][self._S]
@@ -407,8 +410,9 @@ class ErrorStateEKF:
                 self._epoch_if_due()
         extra = {k: rep[k] for k in ("gate", "info_eigs", "observed_dirs")}
         extra["lag_s"] = self.x.t - fix.t
-        if "dx" in rep:
-            extra["dx"] = rep["dx"]
+        for k in ("dx", "evidence", "reset_nis"):
+            if k in rep:
+                extra[k] = rep[k]
         return FixReport(t=fix.t, accepted=rep["accepted"], reason=rep["reason"], nis=rep["nis"],
                          dof=rep["dof"], n_points=fix.n_points, observed=rep["dof"], extra=extra)
 

@@ -36,12 +36,14 @@ _time = itemgetter(0)  # of a pose-history entry (t, p_O, q_OB)
 
 class Event(NamedTuple):
     """One input in the buffer: ``kind`` "imu" (``msg`` an ImuSample), "cmd" (a ThrusterCommand) or
-    "fix" (a PoseFix; ``bypass``: past the filter's ambiguity guard); ``t`` [s] its time."""
+    "fix" (a PoseFix; ``bypass``: past the filter's ambiguity guard; ``reset_with``: the evidence of
+    an earlier gated fix, :meth:`ErrorStateEKF.update_pose`); ``t`` [s] its time."""
 
     kind: str
     t: float
     msg: ImuSample | ThrusterCommand | PoseFix
     bypass: bool = False
+    reset_with: dict | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,11 +118,12 @@ class DelayedFusion:
         self.record_pose()
         return rep
 
-    def insert_fix(self, fix: PoseFix, bypass: bool) -> FixReport:
+    def insert_fix(self, fix: PoseFix, bypass: bool, reset_with: dict | None = None) -> FixReport:
         """Fuse ``fix`` at ``fix.t``: restore the last state saved before it, replay the inputs up to
         ``fix.t`` (splitting the IMU sample that spans it), update, replay the rest; the states saved
         after ``fix.t`` and the pose history are rewritten on the way. The caller checks that
-        ``fix.t`` lies in ``[oldest_t, ekf.t]``."""
+        ``fix.t`` lies in ``[oldest_t, ekf.t]``. ``bypass`` and ``reset_with`` go to
+        :meth:`ErrorStateEKF.update_pose`, at every replay too."""
         t = float(fix.t)
         ev = self._events
         pos = len(ev)  # the fix goes after the IMU samples ending by t and before commands from t on
@@ -128,8 +131,8 @@ class DelayedFusion:
                            or (ev[pos - 1].kind == "cmd" and ev[pos - 1].t >= t - EPS_T)):
             pos -= 1
         if pos == len(ev):  # nothing after it: update the live filter
-            ev.append(Event("fix", t, fix, bypass))
-            rep = self.ekf.update_pose(fix, guard=not bypass)
+            ev.append(Event("fix", t, fix, bypass, reset_with))
+            rep = self.ekf.update_pose(fix, guard=not bypass, reset_with=reset_with)
             self.record_pose()
             return rep
         if ev[pos].kind == "imu" and ev[pos].msg.t - ev[pos].msg.dt < t - EPS_T:  # the sample spans t: split it
@@ -140,7 +143,7 @@ class DelayedFusion:
                                                              f_B=imu.f_B))]
             self._shift_after(pos, 1)
             pos += 1
-        ev.insert(pos, Event("fix", t, fix, bypass))
+        ev.insert(pos, Event("fix", t, fix, bypass, reset_with))
         self._shift_after(pos, 1)
         k = max(i for i, c in enumerate(self._ckpts) if c.event_index <= pos)
         start = self._ckpts[k]
@@ -158,7 +161,7 @@ class DelayedFusion:
             elif e.kind == "cmd":
                 command(self.ekf, self.thrust_model, e.msg)
             else:
-                r = self.ekf.update_pose(e.msg, guard=not e.bypass)
+                r = self.ekf.update_pose(e.msg, guard=not e.bypass, reset_with=e.reset_with)
                 rep = r if i == pos else rep
             self.record_pose()
             for j in later.get(i + 1, ()):

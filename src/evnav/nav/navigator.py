@@ -49,6 +49,7 @@ from evnav.nav.thrust_model import ThrustModel
 # acquire's own defaults; a caller's match_kwargs / acquire_kwargs override them key by key.
 MATCH_DEFAULTS = {"sigma_m": 5e-4, "min_eig": 0.02, "min_cos_incidence": 0.0}
 ACQUIRE_DEFAULTS = {"pin_sigma_m": 0.015}
+RESET_WINDOWS = 3  # a lost navigator's gated acquisition may reset the filter with one this many windows older
 NO_DATA = "too few points"  # FixReport.reason of a window with no surface in view (not a rejection)
 
 
@@ -70,6 +71,10 @@ class Navigator:
     on both sides (a rail's edge; a smooth cylinder's axis does not: docs/survey.md, sec. 8).
     ``sight_share_min`` [-] in [0, 1): a tracking match is refused when fewer of its points lie where the
     sensor's lines of sight at its pose meet the model (:func:`evnav.nav.scan_fix.scan_fix`); 0: not checked.
+    A lost navigator keeps the evidence of a gated acquisition; when the next acquisition, at most
+    :data:`RESET_WINDOWS` windows later, is gated too and agrees with it on the pose error, the filter's
+    covariance is widened by that error and the fix fused (:func:`evnav.nav.updates.evidence_agree`;
+    docs/navigation.md, sec. 4).
     ``match_kwargs`` go to every :func:`match_scan` on top of :data:`MATCH_DEFAULTS` and the sensor's
     position ``T_BS`` as the view origin. The defaults are the shipped configuration
     (:class:`evnav.config.NavConfig`, built by :func:`evnav.nav.factory.build_navigator`).
@@ -143,6 +148,7 @@ class Navigator:
         self._due: list[tuple[float, ScanOutcome]] = []  # (due time [s], outcome), by due time
         self._rejections_in_row = 0
         self._last_accept_t = -np.inf
+        self._gated_acquisition: dict | None = None  # evidence of the last acquired fix, when it was gated
 
     @property
     def ekf(self) -> ErrorStateEKF:
@@ -234,9 +240,9 @@ class Navigator:
     def _record_pose(self) -> None:
         self._fusion.record_pose()
 
-    def _insert_fix(self, fix: PoseFix, bypass: bool) -> FixReport:
+    def _insert_fix(self, fix: PoseFix, bypass: bool, reset_with: dict | None = None) -> FixReport:
         """Fuse ``fix`` at ``fix.t`` (:meth:`DelayedFusion.insert_fix`)."""
-        return self._fusion.insert_fix(fix, bypass)
+        return self._fusion.insert_fix(fix, bypass, reset_with)
 
     def _apply_due(self) -> FixReport | None:
         """Apply the earliest outcome whose time has come; returns its report."""
@@ -250,14 +256,22 @@ class Navigator:
         return replace(o.out, extra={**o.out.extra, **o.extra, "lag_s": self.ekf.t - o.out.t})
 
     def _fuse(self, fix: PoseFix, bypass: bool, extra: dict) -> FixReport:
-        rep = self._insert_fix(fix, bypass)
+        # lost, and the last acquisition was gated too, at most RESET_WINDOWS windows ago: if this one agrees
+        # with it on the pose error, the filter's covariance is what is wrong (docs/navigation.md, sec. 4)
+        g = self._gated_acquisition
+        reset_with = g if (bypass and g is not None and self.status() == "lost"
+                           and float(fix.t) - g["t"] <= RESET_WINDOWS * self.scan_window_s + _EPS_T) else None
+        rep = self._insert_fix(fix, bypass, reset_with)
+        rep_extra = dict(rep.extra)
+        evidence = rep_extra.pop("evidence", None)
+        self._gated_acquisition = evidence if bypass else None
         if rep.accepted:
             self._rejections_in_row = 0
             self._last_accept_t = max(self._last_accept_t, float(fix.t))
         else:
             self._rejections_in_row += 1
         return replace(rep, n_points=int(fix.n_points), observed=int(fix.observed),
-                       extra={**rep.extra, **extra, "info": np.array(fix.info), "lag_s": self.ekf.t - float(fix.t)})
+                       extra={**rep_extra, **extra, "info": np.array(fix.info), "lag_s": self.ekf.t - float(fix.t)})
 
     # ---------------------------------------------------------------- scans
     def _close_window(self) -> None:

@@ -245,10 +245,18 @@ def pose_update(nominal: sd.NominalState, P: np.ndarray, fix: PoseFix, gate_prob
 
 
 def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_eig_min, info_rot_scale_m,
-                 max_prior_sigma_m=np.inf, b_fix=None, info_scale=1.0, prior_frac=0.0, max_sens_sigma_m=np.inf):
+                 max_prior_sigma_m=np.inf, b_fix=None, info_scale=1.0, prior_frac=0.0, max_sens_sigma_m=np.inf,
+                 reset_with=None):
     """:func:`pose_update` that also returns the error map ``A`` of :func:`_kalman_update`. With
     ``b_fix`` (6,) the fix measures the pose plus the fix error ``IDX_FIX`` of that estimate (``P``
     larger than 15x15; further states after them are not measured).
+
+    A gated fix's report carries its ``evidence`` (:func:`pose_evidence`). ``reset_with``: the evidence
+    of an earlier gated fix; when this fix is gated too and the two agree on the pose error
+    (:func:`evidence_agree`), the prior is taken to be wrong, not the fixes: ``P`` is widened by the
+    error the innovation shows, ``w w^T`` with ``w = P H^T (H P H^T)^-1 y`` (so that ``H P H^T`` grows
+    by ``y y^T``), and the fix is fused (docs/navigation.md, sec. 4). The report then has ``reset_nis``,
+    the NIS before.
 
     ``max_sens_sigma_m`` [m]: a direction along which the fix's assembly sensitivity ``fix.sens``
     spreads the prior's velocity and attitude errors wider than this is not fused, whatever the
@@ -293,8 +301,59 @@ def _pose_update(nominal, P, fix, gate_prob, floor_pos_m, floor_att_rad, info_ei
     R_k = np.diag(1.0 / (info_scale * lam_k) + prior_frac**2 * prior_var) + (U_t * R_floor) @ U_t.T
     z = pose_residual(nominal, p_fix, q_fix)
     y = U_t @ (z if b_fix is None else z - b_fix)
-    nom, P, rep, A = _kalman_update(nominal, P, y, H_k, R_k, gate_prob)
-    return nom, P, {**base, **rep}, A
+    nom, P_new, rep, A = _kalman_update(nominal, P, y, H_k, R_k, gate_prob)
+    if A is None:  # gated
+        ev = pose_evidence(nominal.t, P, U_t, y, H_k, R_k)
+        rep["evidence"] = ev
+        if reset_with is not None and evidence_agree(reset_with, ev, P, gate_prob)[0]:
+            HP = H_k @ P
+            w = np.linalg.solve(HP @ H_k.T, HP).T @ y
+            nis0 = rep["nis"]
+            nom, P_new, rep, A = _kalman_update(nominal, P + np.outer(w, w), y, H_k, R_k, gate_prob)
+            why = (f"accepted after a reset: NIS {nis0:.3g} > {rep['gate']:.3g} ({rep['dof']} dof), "
+                   f"as the acquisition {nominal.t - reset_with['t']:.3g} s before")
+            rep = {**rep, "reset_nis": nis0, "reason": why}
+    return nom, P_new, {**base, **rep}, A
+
+
+def pose_evidence(t: float, P: np.ndarray, U_t: np.ndarray, y: np.ndarray, H: np.ndarray, R: np.ndarray) -> dict:
+    """What a fix at ``t`` [s] says about the pose error ``e = [dp_O, dtheta_B]`` (6,) of the filter,
+    for :func:`evidence_agree`: ``y = U e + v`` with ``U`` (k, 6) the fix's directions, ``v ~ N(0, R)``
+    and ``R`` the fix's noise plus the spread its assembly sensitivity (``H`` beyond ``U``: velocity and
+    attitude through the scan's motion) gives the prior's errors ``P``."""
+    H_s = H.copy()
+    H_s[:, IDX_P] = 0.0
+    H_s[:, IDX_TH] -= U_t[:, 3:6]
+    H_s[:, N_ERR:] = 0.0  # the fix-error states are part of the error the fixes share
+    return {"t": float(t), "U": U_t, "y": y, "R": R + H_s @ P @ H_s.T}
+
+
+def evidence_agree(a: dict, b: dict, P: np.ndarray, gate_prob: float, sigma_m: float = 0.1,
+                   sigma_rad: float = 0.2) -> tuple[bool, float, int]:
+    """Whether the fixes of evidence ``a`` and ``b`` (:func:`pose_evidence`, ``b`` the later) measure the
+    same pose error. From a broad prior on it (``sigma_m`` [m], ``sigma_rad`` [rad]: not the filter's,
+    which is in question), ``a`` predicts ``b``'s innovation; the position error may drift by the
+    velocity error (``P[IDX_V]``, the later prior's) over the time between them. ``b``'s directions that
+    ``a`` narrows to a tenth of the broad prior are tested: their NIS under the chi-square gate at
+    ``gate_prob``. Returns ``(agree, nis, dof)``; no direction in common (``dof = 0``) does not agree."""
+    Sb = np.diag([sigma_m**2] * 3 + [sigma_rad**2] * 3)
+    Ua, Ub = a["U"], b["U"]
+    Sa = Ua @ Sb @ Ua.T + a["R"]
+    K = np.linalg.solve(Sa, Ua @ Sb).T
+    m, Pa = K @ a["y"], Sb - K @ Ua @ Sb
+    dt = b["t"] - a["t"]
+    Up = Ub[:, 0:3]
+    Cb = Ub @ Pa @ Ub.T
+    S = Cb + b["R"] + dt * dt * (Up @ P[IDX_V, IDX_V] @ Up.T)
+    lam, V = np.linalg.eigh(0.5 * (S + S.T))
+    broad = np.einsum("ij,jk,ik->i", V.T @ Ub, Sb, V.T @ Ub)  # the broad prior's variance along each
+    tested = lam < 0.01 * broad
+    dof = int(tested.sum())
+    if dof == 0:
+        return False, float("nan"), 0
+    r = V.T @ (b["y"] - Ub @ m)
+    nis = float(np.sum(r[tested] ** 2 / lam[tested]))
+    return nis <= chi2_gate(gate_prob, dof), nis, dof
 
 
 def nees(err15: np.ndarray, P: np.ndarray) -> float:
