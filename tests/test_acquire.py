@@ -245,3 +245,34 @@ def test_points_on_a_rail_the_prior_has_moved_away_are_found_on_it():
     tight = np.diag([0.01**2, 0.05**2, 0.003**2] + [np.radians(1.0) ** 2] * 3)
     acq = acquire(model, pts, T0, tight, match_kwargs=KW)
     assert acq.result is None or abs(acq.result.T_TB[2, 3] - T_true[2, 3]) < 2e-3, acq.reason
+
+
+def test_a_surface_seen_aslant_widens_the_standoff_window():
+    """The stripe meets a plate at 67° (Node 2 seed 50 after its pass: 75°, the estimate 28 mm off at σ
+    15 mm and every line of sight 86 mm short of its point). The prior is 35 mm nearer the plate, along
+    its normal, at σ 10 mm there, and so along the look axis too: the window of ±(2.5σ + 40 mm) misses the
+    offsets, 35 mm / cos 65-75° = 84-135 mm, and there was no standoff guess. The window from the offsets' own
+    σ (10 mm / cos 67°) holds them, and the plate is found where the scan saw it."""
+    box = trimesh.creation.box((2.0, 3.0, 0.1))
+    box.apply_translation((0.0, 0.0, -0.05))
+    model = ShapeModel(box.vertices, box.faces)
+    tilt = frames.exp_so3(np.radians([70.0, 0.0, 0.0]))
+
+    def pose(t):
+        T = _plate_pose(t)
+        T[:3, :3] = T[:3, :3] @ tilt
+        T[2, 3] = 0.2
+        return T
+
+    pts, T_true = _scan(model, pose)
+    T0 = T_true.copy()
+    T0[2, 3] -= 0.035  # nearer: every line meets the plate before its point
+    cov = np.diag([0.01**2, 0.01**2, 0.01**2] + [np.radians(0.3) ** 2] * 3)
+    a0 = T0[:3, 2]
+    d0 = sight_offsets(model, pts, [T0], KW["view_origin_B"])[0]
+    assert np.all(np.isfinite(d0)) and np.all((d0 < -0.08) & (d0 > -0.14))  # 35 mm / cos 65-75° short
+    assert 2.5 * np.sqrt(a0 @ cov[:3, :3] @ a0) + 0.04 < 0.067  # the look axis's window
+    acq = acquire(model, pts, T0, cov, match_kwargs=KW)
+    assert acq.result is not None, acq.reason
+    assert np.abs(_observed_error(acq.result, T_true)).max() < 1e-3
+    assert abs(acq.result.T_TB[2, 3] - T_true[2, 3]) < 2e-3

@@ -10,7 +10,11 @@ gate is 5 cm and a feature pulls only once its points overlap it. When the prior
    surfaces behind (:func:`_offsets_behind`): a prior off along the track can put the points in the
    shadow of a rail they were seen beside. If still none, a peak up to ``max_lift_m`` beyond the
    points (they lie on a rail the prior has moved away) gives the surface fit, which is then set back
-   to the prior's standoff; solutions outside the prior along the look axis are then dropped.
+   to the prior's standoff; solutions outside the prior along the look axis are then dropped. "Within
+   the prior" is ``n_sigma`` of the prior's σ along the look axis, plus ``2 fit_gate_m``; before the
+   raised surface is tried, of the median σ of the offsets themselves (:func:`_prior_offsets`) where
+   that is wider: where the stripe meets a surface aslant (75° on Node 2 after the pass) a pose error
+   moves the offsets ``1/cos`` as far as along the look axis.
 2. **Surface fit.** From each guess the matcher with a narrow gate fits the surface, not the
    features: standoff and tilts. Its information spans the directions ``U`` the surface fixes.
 3. **Search.** The prior conditioned on those directions, ``Σ_c = Σ − Σ U (Uᵀ Σ U)⁻¹ Uᵀ Σ``, keeps
@@ -96,6 +100,27 @@ def _sight_lines(pts_B: np.ndarray, poses: list, origin_B) -> tuple[np.ndarray, 
     C = np.stack([T[:3, :3] for T in poses])
     o_T = np.einsum("kij,j->ki", C, o_B) + np.stack([T[:3, 3] for T in poses])
     return o_T, np.einsum("kij,nj->kni", C, u_B), r
+
+
+def _prior_offsets(model, pts_B: np.ndarray, T_TB: np.ndarray, origin_B: np.ndarray, cov: np.ndarray,
+                   min_cos: float = 0.2) -> tuple[np.ndarray, float]:
+    """The offsets (N,) of :func:`sight_offsets` at ``T_TB`` and the median over the lines [m] of the prior's
+    standard deviation of each: a pose error ``[dp_T, dtheta_B]`` (covariance ``cov``) moves the surface met
+    along a line of direction ``u`` by ``n . (dp_T - C_TB [r_B]x dtheta_B) / (u . n)`` (``n`` the surface's
+    normal there, ``r_B`` the point met from the body origin), ``|u . n|`` taken as at least ``min_cos``."""
+    (o_T,), (u_T,), r = _sight_lines(pts_B, [T_TB], origin_B)
+    t_hit, nrm, _ = model.cast_rays(np.repeat(o_T[None], len(r), axis=0), u_T)
+    t_hit, nrm = np.asarray(t_hit, float), np.asarray(nrm, float)
+    d = t_hit - r
+    hit = np.isfinite(t_hit)
+    if not hit.any():
+        return d, 0.0
+    n, u = nrm[hit], u_T[hit]
+    C = T_TB[:3, :3]
+    r_B = (o_T + t_hit[hit, None] * u - T_TB[:3, 3]) @ C  # C^T (p - t)
+    J = np.concatenate([n, np.cross(r_B, n @ C)], axis=1)  # -n^T C [r]x dθ = (r x C^T n) . dθ
+    sig = np.sqrt(np.einsum("ij,jk,ik->i", J, cov, J)) / np.maximum(np.abs(np.einsum("ij,ij->i", u, n)), min_cos)
+    return d, float(np.median(sig))
 
 
 def _offsets_behind(model, pts_B: np.ndarray, T_TB: np.ndarray, origin_B: np.ndarray, d: np.ndarray,
@@ -262,13 +287,18 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
     o_B = np.asarray(kw.get("view_origin_B", np.zeros(3)), dtype=float)
     o_B = o_B if o_B.shape == (3,) else o_B.mean(axis=0)
 
-    # 1. standoff guesses; if none, from the surfaces behind the first ones (a rail's shadow)
+    # 1. standoff guesses; if none, from the surfaces behind the first ones (a rail's shadow); if none, as
+    # far as the prior spreads the offsets along the lines of sight (wider where the stripe meets the
+    # surface aslant)
     max_abs = n_sigma * sig_a + 2.0 * fit_gate_m
-    d0 = sight_offsets(model, pts, [T0], o_B)[0]
+    d0, sig_d = _prior_offsets(model, pts, T0, o_B, cov)
     guesses = standoff_guesses(d0, n, min_share=standoff_share, max_abs_m=max_abs)
     if not guesses:
         guesses = standoff_guesses(_offsets_behind(model, pts, T0, o_B, d0, max_abs), n, min_share=standoff_share,
                                    max_abs_m=max_abs)
+    if not guesses and sig_d > sig_a:
+        max_abs = n_sigma * sig_d + 2.0 * fit_gate_m
+        guesses = standoff_guesses(d0, n, min_share=standoff_share, max_abs_m=max_abs)
     lifts = [0.0] * len(guesses)
     if not guesses:  # points on a raised surface (a rail top) that the prior put elsewhere: the surface below
         # them fits the tilts, and the search along the surface runs at the prior's standoff
