@@ -24,19 +24,18 @@ def _plate_with_rail(y0, w=0.025, h=0.025, z0=0.1):
     return ShapeModel(m.vertices, m.faces)
 
 
-def _outcome(model, dy, dz=0.0, lost=False, **kw):
-    """``scan_fix`` of a 1 s scan along x with the prediction ``dy`` [m] off across the track (y) and ``dz``
-    [m] up (z), its prior 2 mm and 0.1°."""
+def _outcome(model, dy, **kw):
+    """``scan_fix`` of a 1 s scan along x with the prediction ``dy`` [m] off across the track (y)."""
     ts = np.arange(0.0, 1.0 + 1e-9, 1.0 / 30.0)[1:]
     poses = [_plate_pose(t) for t in ts]
     profiles = simulate_profiles(RIG, [T @ T_BS for T in poses], model, 0.05, np.random.default_rng(0), ts)
-    shift = np.array([0.0, dy, dz])
+    shift = np.array([0.0, dy, 0.0])
     pred = [(T[:3, 3] + shift, frames.dcm_to_quat(T[:3, :3])) for T in poses]
     T = _plate_pose(1.0)
     x = NominalState(1.0, T[:3, 3] + shift, np.array([0.03, 0.0, 0.0]), frames.dcm_to_quat(T[:3, :3]), np.zeros(3),
                      np.zeros(3))
     P_T = np.diag([0.002**2] * 3 + [np.radians(0.1) ** 2] * 3)
-    return scan_fix(model, profiles, pred, x, P_T, np.eye(4), T_BS, lost=lost, max_points=1000, match_kwargs=KW,
+    return scan_fix(model, profiles, pred, x, P_T, np.eye(4), T_BS, lost=False, max_points=1000, match_kwargs=KW,
                     acquire_sigma_m=1.0, acquire_kwargs={}, verify_sigma_m=0.0, info_rot_scale_m=0.5,
                     info_eig_min=100.0, assembly_errors=False, **kw)
 
@@ -57,20 +56,3 @@ def test_a_match_whose_points_the_sensor_could_not_see_is_refused():
     assert "\n" not in wrong.out.reason
     off = _outcome(model, 0.017)  # the default: not checked
     assert isinstance(off.out, PoseFix) and off.out.p_O[1] == pytest.approx(0.017, abs=1e-3)
-
-
-def test_a_lost_navigator_looks_for_the_surface_beyond_its_own_sigma_along_the_look_axis():
-    """A 5 cm slab (the radiator): the stripe sees its top face, and the prediction is 50 mm down, at its
-    bottom face, with a 2 mm prior (flat-panel seed 98 after its fixes matched the outer face's points to
-    the inner face). Every line of sight meets the top 50 mm before its point, outside the prior's
-    standoff window: no standoff guess, the navigator stays lost. A lost navigator's prior is widened
-    along the look axis to ``lost_standoff_sigma_m`` (its own lost threshold, 0.1 m): the slab's top
-    is found where the scan saw it."""
-    slab = trimesh.creation.box((2.0, 1.0, 0.05))
-    slab.apply_translation((0.0, 0.0, -0.025))
-    model = ShapeModel(slab.vertices, slab.faces)
-    stuck = _outcome(model, 0.0, dz=-0.05, lost=True)
-    assert not isinstance(stuck.out, PoseFix) and "no standoff guess" in stuck.out.reason
-    found = _outcome(model, 0.0, dz=-0.05, lost=True, lost_standoff_sigma_m=0.1)
-    assert isinstance(found.out, PoseFix) and found.bypass
-    assert found.out.p_O[2] == pytest.approx(_plate_pose(1.0)[2, 3], abs=1e-3)

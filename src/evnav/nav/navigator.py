@@ -292,7 +292,6 @@ class Navigator:
             max_points=self.max_scan_points, match_kwargs=self.match_kwargs, acquire_sigma_m=self.acquire_sigma_m,
             acquire_kwargs=self.acquire_kwargs, verify_sigma_m=self.verify_sigma_m, verify_pick_m=self.verify_pick_m,
             verify_pick_margin=self.verify_pick_margin, sight_share_min=self.sight_share_min,
-            lost_standoff_sigma_m=self.lost_sigma_m,
             info_rot_scale_m=kw["info_rot_scale_m"], info_eig_min=kw["info_eig_min"], assembly_errors=self.assembly_errors))
 
     def _schedule(self, due: float, outcome: ScanOutcome) -> None:

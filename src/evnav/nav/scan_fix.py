@@ -68,8 +68,7 @@ def scan_fix(model: ShapeQueries, profiles: list[LaserProfile], poses: list, x: 
              T_OT: np.ndarray, T_BS: np.ndarray, *, lost: bool, max_points: int, match_kwargs: dict,
              acquire_sigma_m: float, acquire_kwargs: dict, verify_sigma_m: float, info_rot_scale_m: float,
              info_eig_min: float, assembly_errors: bool, verify_pick_m: float = 0.015,
-             verify_pick_margin: float = 0.05, sight_share_min: float = 0.0,
-             lost_standoff_sigma_m: float = 0.0) -> ScanOutcome:
+             verify_pick_margin: float = 0.05, sight_share_min: float = 0.0) -> ScanOutcome:
     """The outcome of the scan of ``profiles`` (``poses[i] = (p_O, q_OB)`` the predicted pose at
     ``profiles[i].t``), referred to the estimate ``x`` (its time ``x.t`` [s] is the fix's), with the
     pose prior ``P_T`` (:func:`pose_prior_T`). ``T_OT`` the target's pose in O, ``T_BS`` the sensor
@@ -85,10 +84,7 @@ def scan_fix(model: ShapeQueries, profiles: list[LaserProfile], poses: list, x: 
     the acquisition's ``tau_m`` of where the sensor's lines of sight at the matched pose first meet the model
     (:func:`evnav.nav.acquire.sight_offsets`): points the model says the sensor cannot see from there, as
     when a rail seen at one edge is matched at its other (docs/navigation.md, sec. 4); 0: not checked.
-    ``lost_standoff_sigma_m`` [m]: when ``lost``, the acquisition's prior is widened along the look axis
-    to at least this σ (the lost navigator's covariance is what failed; a stripe on a 5 cm slab's outer
-    face matched to its inner face left the prior 50 mm off at σ 2 mm, outside its own standoff window:
-    docs/navigation.md, sec. 4). The keyword dictionaries go to :func:`match_scan` and :func:`acquire`."""
+    The keyword dictionaries go to :func:`match_scan` and :func:`acquire`."""
     t_ref = x.t
     pts_B, _, t_pts = assemble_scan(profiles, poses, t_ref, x.p_O, x.q_OB, T_BS, max_points=max_points,
                                     with_times=True)
@@ -96,14 +92,7 @@ def scan_fix(model: ShapeQueries, profiles: list[LaserProfile], poses: list, x: 
     extra: dict = {}
     acquiring = lost or centroid_sigma(P_T, T_TB, pts_B.mean(axis=0)) > acquire_sigma_m
     if acquiring:
-        P_acq = P_T
-        if lost and lost_standoff_sigma_m > 0.0:
-            a = T_TB[:3, 2]
-            var_a = float(a @ P_T[:3, :3] @ a)
-            if var_a < lost_standoff_sigma_m**2:
-                P_acq = P_T.copy()
-                P_acq[:3, :3] += (lost_standoff_sigma_m**2 - var_a) * np.outer(a, a)
-        acq = acquire(model, pts_B, T_TB, P_acq, match_kwargs=match_kwargs, **acquire_kwargs)
+        acq = acquire(model, pts_B, T_TB, P_T, match_kwargs=match_kwargs, **acquire_kwargs)
         extra = {"acquired": True, "hypotheses": acq.n_hypotheses, "resolved": acq.resolved,
                  "candidates": len(acq.candidates)}
         result = acq.result
