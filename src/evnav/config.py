@@ -251,8 +251,9 @@ class NavConfig(_Model):
         0.0, ge=0.0, lt=1.0, json_schema_extra=EXPERT,
         description="a tracking match is refused when fewer of its points than this share lie within 3 mm of where "
                     "the sensor's lines of sight at the matched pose meet the model (a rail seen at one edge matched "
-                    "at its other; 0: not checked, the default: on flat-panel seed 39 at 0.8 the navigator was "
-                    "lost for 906 s, docs/results.md sec. 11.5) [-]",
+                    "at its other; 0: not checked, the default until it is flown over every scenario: at 0.8 "
+                    "flat-panel meets every bound in 50 runs of 100 against 45, default in 84 against 85, "
+                    "docs/results.md sec. 11.7) [-]",
     )
     max_scan_points: Int = Field(
         250, ge=100, le=200000, json_schema_extra=EXPERT,
