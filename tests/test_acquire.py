@@ -172,10 +172,11 @@ def test_bad_input():
         acquire(model, np.zeros((5, 3)), np.eye(4), COV, step_m=0.0)
 
 
-def _plate_with(bars):
-    """A plate (top z = 0) with bars across the track: ``bars`` of (x [m], width [m], height [m]) on the
-    plate, or (x, width, height, bottom [m]) standing off it with nothing beneath (a rail, posts left out)."""
-    parts = [trimesh.creation.box((2.0, 1.0, 0.1))]
+def _plate_with(bars, across_m=1.0):
+    """A plate (top z = 0, 2 m along x, ``across_m`` along y) with bars across the track: ``bars`` of (x [m],
+    width [m], height [m]) on the plate, or (x, width, height, bottom [m]) standing off it with nothing
+    beneath (a rail, posts left out)."""
+    parts = [trimesh.creation.box((2.0, across_m, 0.1))]
     parts[0].apply_translation((0.0, 0.0, -0.05))
     for x, w, h, *z0 in bars:
         b = trimesh.creation.box((w, 1.0, h))
@@ -253,9 +254,7 @@ def test_a_surface_seen_aslant_widens_the_standoff_window():
     its normal, at σ 10 mm there, and so along the look axis too: the window of ±(2.5σ + 40 mm) misses the
     offsets, 35 mm / cos 65-75° = 84-135 mm, and there was no standoff guess. The window from the offsets' own
     σ (10 mm / cos 67°) holds them, and the plate is found where the scan saw it."""
-    box = trimesh.creation.box((2.0, 3.0, 0.1))
-    box.apply_translation((0.0, 0.0, -0.05))
-    model = ShapeModel(box.vertices, box.faces)
+    model = _plate_with([], across_m=3.0)  # the stripe meets it 0.5-0.75 m across the track
     tilt = frames.exp_so3(np.radians([70.0, 0.0, 0.0]))
 
     def pose(t):
