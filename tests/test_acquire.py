@@ -275,36 +275,3 @@ def test_a_surface_seen_aslant_widens_the_standoff_window():
     assert acq.result is not None, acq.reason
     assert np.abs(_observed_error(acq.result, T_true)).max() < 1e-3
     assert abs(acq.result.T_TB[2, 3] - T_true[2, 3]) < 2e-3
-
-
-def test_what_the_pick_leaves_unresolved_stays_at_the_prior():
-    """Hovering over a cylinder (radius 2.1 m) with the stripe along its axis, the scan is one line: it
-    fixes the standoff and the tilt along the line, nothing else. The guesses span the prior round the
-    axis and along it, and the pick lies wherever its guess began along those; it is set back to the
-    prior there and matched again, so that its information is taken at the prior: the observed
-    direction is the surface normal where the prior puts the line (flat-panel seed 21: 40 mm round the
-    hull put its normal 1.1 deg off, and a stationary pivot's fixes walked the estimate 40 mm along y)."""
-    m = trimesh.creation.cylinder(radius=2.1, height=4.0, sections=720)
-    model = ShapeModel(m.vertices, m.faces)
-    C = np.column_stack([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])  # x_B = y_T, y_B = -z_T
-    T_true = frames.transform(C, np.array([2.6, 0.0, 0.0]))
-    pts, _ = _scan(model, lambda t: T_true)
-    T0 = _perturb(T_true, [0.04, 0.03, 0.004], np.radians([0.1, -0.1, 0.2]))  # 40 mm round the axis
-    cov = np.diag([0.03**2] * 3 + [np.radians(0.5) ** 2] * 3)
-    acq = acquire(model, pts, T0, cov, match_kwargs=KW)
-    assert acq.result is not None, acq.reason
-    lam, V = np.linalg.eigh(acq.result.info / np.outer(_D, _D))
-    U = V[:, lam > 1e-9 * lam.max()]
-    assert U.shape[1] == 2
-    z = _D * np.concatenate([T0[:3, 3] - acq.result.T_TB[:3, 3], frames.log_so3(acq.result.T_TB[:3, :3].T @ T0[:3, :3])])
-    assert np.linalg.norm(z - U @ (U.T @ z)) < 2e-4  # at the prior along what is not resolved
-    def normal_at_line(T):  # the model's face normal at the scan's centroid put where T puts it
-        return np.asarray(model.closest((T[:3, :3] @ pts.mean(axis=0) + T[:3, 3])[None])[1][0])
-
-    u = np.linalg.eigh(acq.result.info[:3, :3])[1][:, -1]  # the translation the scan fixes
-    def angle(a, b):  # [deg], either sign
-        return np.degrees(np.arccos(min(1.0, abs(a @ b) / np.linalg.norm(a) / np.linalg.norm(b))))
-
-    assert angle(normal_at_line(T0), normal_at_line(T_true)) > 1.0  # what taking it elsewhere would cost
-    assert angle(u, normal_at_line(T0)) < 0.05
-    assert abs(_observed_error(acq.result, T_true)).max() < 1e-3

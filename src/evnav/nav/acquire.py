@@ -34,11 +34,7 @@ gate is 5 cm and a feature pulls only once its points overlap it. When the prior
 4. **Refine and decide.** The best guesses are matched with the tracking settings and scored again
    with all points. Directions the search pinned that the point-to-plane information does not carry
    (a rail's edges) are added with ``res_m``: the fit worsens by ``margin`` a distance ``res_m`` away
-   on both sides. Along the directions neither resolves the pick lies wherever its guess began; it is
-   set back to the prior there and matched again (kept if it scores within ``margin``), as a tracking
-   match keeps them at its start: information taken elsewhere tilts the observed directions by the
-   offset over the surface's curvature (40 mm round the hull, 1.1° of its normal). Solutions that
-   differ in a direction the best observes are rivals; a rival scoring
+   on both sides. Solutions that differ in a direction the best observes are rivals; a rival scoring
    within ``margin`` of the best makes the directions in which they differ ambiguous, and those are
    marginalised out of the pick's information (Schur complement). No pick if nothing is left or if
    the best fits fewer than ``min_share`` of the points within ``τ``.
@@ -253,8 +249,7 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
             step_m: float = 0.02, max_hypotheses: int = 600, n_refine: int = 4, tau_m: float = 0.003,
             min_share: float = 0.9, margin: float = 0.05, same_m: float = 0.01, score_points: int = 300,
             standoff_share: float = 0.1, fit_gate_m: float = 0.02, levels: int = 3,
-            res_m: float = 0.005, pin_sigma_m: float | None = None, max_lift_m: float = 0.3,
-            recentre_m: float = 0.001) -> Acquisition:
+            res_m: float = 0.005, pin_sigma_m: float | None = None, max_lift_m: float = 0.3) -> Acquisition:
     """Match body points ``pts_B`` (N, 3) [m] to ``model`` (``closest`` and ``cast_rays``) from guesses
     spanning the prior pose ``T_TB0`` (4×4) with covariance ``cov_T`` (6×6 of ``[dp_T (m), dtheta_B
     (rad)]``); the steps are in the module docstring.
@@ -266,9 +261,7 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
     ``same_m`` [m] (z units) the difference in observed directions below which two solutions are one;
     ``score_points`` the subsample scored per guess; ``standoff_share`` the share a standoff peak needs;
     ``pin_sigma_m`` [m] the σ a direction pinned by the search gets (default ``res_m``); ``max_lift_m`` [m]
-    the highest raised surface (above the one the prior's lines of sight end on) the points may lie on;
-    ``recentre_m`` [m] (z units) the offset from the prior along unresolved directions below which the pick
-    is not matched again.
+    the highest raised surface (above the one the prior's lines of sight end on) the points may lie on.
     Raises ``ValueError`` for malformed input.
     """
     pts = np.asarray(pts_B, dtype=float)
@@ -387,31 +380,16 @@ def acquire(model: ShapeQueries, pts_B, T_TB0, cov_T, *, match_kwargs: dict | No
         cands = sorted([best] + cands[1:], key=lambda c: c.score)
     # directions the search resolved that the matcher's point-to-plane information does not carry (a
     # rail's edges): the fit worsens by `margin` a distance res_m away on both sides; known to res_m
-    def resolved_info(result: MatchResult) -> np.ndarray:
-        B, sig, Gw = _slide(result, cov_z, c_B)
-        info = result.info / np.outer(_D, _D)
-        for j in np.flatnonzero(sig > res_m):
-            e = np.zeros((3, 2))
-            e[:, j] = (-res_m, 0.0, res_m)
-            sc3 = _scores(model, pts, result.T_TB, B, e, o_B, tau_m)[0]
-            if min(sc3[0], sc3[2]) >= sc3[1] + margin:
-                info = info + np.outer(Gw[j], Gw[j]) / (res_m if pin_sigma_m is None else pin_sigma_m) ** 2
-        return info * np.outer(_D, _D)
-
-    info = resolved_info(best.result)
+    B, sig, Gw = _slide(best.result, cov_z, c_B)
+    info = best.result.info / np.outer(_D, _D)
+    for j in np.flatnonzero(sig > res_m):
+        e = np.zeros((3, 2))
+        e[:, j] = (-res_m, 0.0, res_m)
+        sc3 = _scores(model, pts, best.result.T_TB, B, e, o_B, tau_m)[0]
+        if min(sc3[0], sc3[2]) >= sc3[1] + margin:
+            info = info + np.outer(Gw[j], Gw[j]) / (res_m if pin_sigma_m is None else pin_sigma_m) ** 2
+    info = info * np.outer(_D, _D)
     U = _observed(info)
-    # what neither the points nor the search resolve goes back to the prior (step 4)
-    z = _D * pose_difference(best.result.T_TB, T0)
-    z_free = z - U @ (U.T @ z)
-    if np.linalg.norm(z_free) > recentre_m:
-        again = match_scan(model, pts, shifted(best.result.T_TB, z_free / _D), **kw)
-        if again.converged:
-            sc1, sh1, rm1 = fit_score(sight_offsets(model, pts, [again.T_TB], o_B), tau_m)
-            if sc1[0] <= best.score + margin:
-                old, best = best, Candidate(float(sc1[0]), float(sh1[0]), float(rm1[0]), again)
-                cands = sorted([best if c is old else c for c in cands], key=lambda c: c.score)
-                info = resolved_info(again)
-                U = _observed(info)
     distinct = [best]
     for c in cands[1:]:
         if all(np.linalg.norm(U.T @ (_D * pose_difference(o.result.T_TB, c.result.T_TB))) > same_m for o in distinct):
