@@ -14,7 +14,9 @@ from each run's ``timeseries.h5``:
 - the posterior CRB (src/evnav/sim/crb.py) along each run next to the achieved error, per axis and
   of the norm, twice: from the fixes' point noise only (``crb_*``) and with the shape-model error as
   the filter models it (Gauss-Markov fix-error states, ``crb_shape_*``); along the pass every second
-  (RMS over the runs) under ``crb.over_time``.
+  (RMS over the runs) under ``crb.over_time``;
+- whether the scenario's end-error bound is within reach (``end``): how many runs an estimator at the
+  bound with the shape-model error would end within it, against how many did.
 Writes everything, with the per-seed summaries, to ``--json`` (default ``consistency-<scenario>.json``).
 """
 
@@ -49,7 +51,24 @@ def extract(log, summary) -> dict:
     sig, sig_s = sigma_at(b, err["t"]), sigma_at(bs, err["t"])
     return {"t": err["t"], "nees": err["nees"], "pos_err_O": err["pos_err_O"], "att_err_B": err["att_err_B"],
             "crb_pos_O": sig[:, IDX_P], "crb_att_B": sig[:, IDX_TH], "crb_shape_pos_O": sig_s[:, IDX_P],
-            "crb_shape_att_B": sig_s[:, IDX_TH], "crb": compare(b, log, shape=bs)}
+            "crb_shape_att_B": sig_s[:, IDX_TH], "crb": compare(b, log, shape=bs),
+            "end_crb_shape_pos_var": bs.P_diag[-1][IDX_P]}
+
+
+def end_reach(extras: list[dict], radius_m: float, samples: int = 100_000) -> dict:
+    """Whether the end-error bound is within reach: for each run, the chance that an estimator at the
+    bound with the shape-model error (Gaussian, its per-axis variances at the end) ends within
+    ``radius_m`` [m] (Monte Carlo, seeded), summed over the runs; next to the runs that did, and the
+    end position error RMS of the bound and achieved."""
+    rng = np.random.default_rng(0)
+    z = rng.standard_normal((samples, 3))
+    var = np.array([x["end_crb_shape_pos_var"] for x in extras])
+    p = np.array([np.mean(np.linalg.norm(z * np.sqrt(v), axis=1) <= radius_m) for v in var])
+    err = np.array([np.linalg.norm(np.asarray(x["pos_err_O"][-1], float)) for x in extras])
+    return {"radius_m": radius_m, "expected_within_at_bound": float(p.sum()), "p_min": float(p.min()),
+            "p_max": float(p.max()), "p_all": float(np.prod(p)), "achieved_within": int(np.sum(err <= radius_m)),
+            "crb_shape_end_rms_m": float(np.sqrt(np.mean(var.sum(axis=1)))),
+            "err_end_rms_m": float(np.sqrt(np.mean(err**2))), "runs": len(extras)}
 
 
 def over_time(extras: list[dict], every_s: float = 1.0) -> dict:
@@ -148,6 +167,13 @@ def _checks_table(a: dict, prob: float) -> Table:
                       f"ratio {cr[f'att_rss_ratio{suf}']:.3g}", "")
         table.add_row(f"CRB att x y z deg ({label})", " ".join(f"{v:.3g}" for v in cr[f"{pre}_att_rms_deg"]),
                       "achieved " + " ".join(f"{v:.3g}" for v in cr["err_att_rms_deg"]), "")
+    if "end" in a:
+        e = a["end"]
+        table.add_row(f"runs ending within {e['radius_m'] * 1e3:g} mm: at the bound (shape) / achieved",
+                      f"{e['expected_within_at_bound']:.1f} / {e['achieved_within']} of {e['runs']}",
+                      f"per run {e['p_min']:.2f}-{e['p_max']:.2f}, all {e['p_all']:.2g}", "")
+        table.add_row("end position error RMS mm: bound (shape) / achieved",
+                      f"{e['crb_shape_end_rms_m'] * 1e3:.3g} / {e['err_end_rms_m'] * 1e3:.3g}", "", "")
     table.add_row("fix error σ in the bound, pos x y z mm", " ".join(
         f"{v * 1e3:.3g}" for v in cr["crb_shape_fix_pos_sigma_rms_m"]), "prior: nav.fix_error_pos_mm", "")
     return table
@@ -171,6 +197,9 @@ def main() -> None:
     ok = [x for x in r.runs if x["summary"] is not None]
     extras = [extract(read_log(r.out_dir / x["folder"] / "timeseries.h5"), x["summary"]) for x in ok]
     a = {**r.pooled, "crb": crb_pooled(extras)}
+    end_bound = r.pooled.get("bounds", {}).get("checks", {}).get("nav.pos_err_final_m", {}).get("bound")
+    if end_bound is not None:
+        a["end"] = end_reach(extras, float(end_bound))
     summaries = [x["summary"] for x in ok]
     console = Console(width=170)
     console.print(_runs_table(summaries, a["crb"]["per_run"]))

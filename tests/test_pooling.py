@@ -1,4 +1,4 @@
-"""The pooled statistics of a campaign (evnav.sim.pooling; the CRB over time of benchmarks/consistency.py):
+"""The pooled statistics of a campaign (evnav.sim.pooling; the CRB over time and the end-error reach of benchmarks/consistency.py):
 chi-square intervals against tabulated values and the Wilson–Hilferty approximation, and the pooling of
 seeded chi-square samples."""
 
@@ -100,6 +100,19 @@ def test_over_time_is_the_rms_over_runs_every_second():
     np.testing.assert_allclose(o["t"], np.arange(1, 6), atol=1e-12)
     np.testing.assert_allclose(o["pos_err_O"], np.full((5, 3), 5.0))  # sqrt((1 + 49) / 2)
     np.testing.assert_allclose(o["att_err_B"], np.full((5, 3), np.degrees(5.0)))
+
+
+def test_end_reach_against_the_chi_distribution():
+    """A bound of 1 mm per axis puts 3 mm (3 sigma of the 3-D norm's chi with 3 dof) within reach of
+    P(chi_3 <= 3) = 0.9707 of the runs; a bound of 10 mm per axis, P(chi_3 <= 0.3) = 0.0070."""
+    runs = [{"end_crb_shape_pos_var": np.full(3, 1e-6), "pos_err_O": [[0.0, 0.0, 0.0], [0.002, 0.0, 0.0]]},
+            {"end_crb_shape_pos_var": np.full(3, 1e-4), "pos_err_O": [[0.0, 0.0, 0.0], [0.0, 0.004, 0.0]]}]
+    e = consistency.end_reach(runs, 3e-3)
+    assert e["expected_within_at_bound"] == pytest.approx(0.9707 + 0.0070, abs=3e-3)
+    assert e["p_all"] == pytest.approx(0.9707 * 0.0070, rel=0.1)
+    assert e["achieved_within"] == 1 and e["runs"] == 2
+    assert e["crb_shape_end_rms_m"] == pytest.approx(np.sqrt((3e-6 + 3e-4) / 2))
+    assert e["err_end_rms_m"] == pytest.approx(np.sqrt((0.002**2 + 0.004**2) / 2))
 
 
 def test_binned_nis_against_the_chi2_of_each_bin():
