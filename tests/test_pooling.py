@@ -1,4 +1,5 @@
-"""The pooled statistics of a campaign (evnav.sim.pooling; the CRB over time and the end-error reach of benchmarks/consistency.py):
+"""The pooled statistics of a campaign (evnav.sim.pooling; the CRB over time and the end-error reach of
+benchmarks/consistency.py):
 chi-square intervals against tabulated values and the Wilson–Hilferty approximation, and the pooling of
 seeded chi-square samples."""
 

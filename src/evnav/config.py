@@ -248,12 +248,12 @@ class NavConfig(_Model):
                     "points worsens by this on both sides (a rail's edge; 0: dropped) [-]",
     )
     sight_share_min: Float = Field(
-        0.0, ge=0.0, lt=1.0, json_schema_extra=EXPERT,
+        0.8, ge=0.0, lt=1.0, json_schema_extra=EXPERT,
         description="a tracking match is refused when fewer of its points than this share lie within 3 mm of where "
                     "the sensor's lines of sight at the matched pose meet the model (a rail seen at one edge matched "
-                    "at its other; 0: not checked, the default until it is flown over every scenario: at 0.8 "
-                    "flat-panel meets every bound in 50 runs of 100 against 45, default in 84 against 85, "
-                    "docs/results.md sec. 11.7) [-]",
+                    "at its other, a slab's outer face at its inner; 0: not checked; against 0, flat-panel meets "
+                    "every bound in 50 runs of 100 against 45, its worst end error 15.7 mm against 719 mm, the "
+                    "other scenarios within a run or two, docs/results.md sec. 11.9) [-]",
     )
     max_scan_points: Int = Field(
         250, ge=100, le=200000, json_schema_extra=EXPERT,

@@ -70,7 +70,8 @@ class Navigator:
     matcher does not pull back along is kept when the acquisition's score of the points worsens by this
     on both sides (a rail's edge; a smooth cylinder's axis does not: docs/survey.md, sec. 8).
     ``sight_share_min`` [-] in [0, 1): a tracking match is refused when fewer of its points lie where the
-    sensor's lines of sight at its pose meet the model (:func:`evnav.nav.scan_fix.scan_fix`); 0: not checked.
+    sensor's lines of sight at its pose meet the model (:func:`evnav.nav.scan_fix.scan_fix`); 0: not checked
+    (the shipped 0.8: docs/navigation.md, sec. 4).
     A lost navigator keeps the evidence of a gated acquisition; when the next acquisition, at most
     :data:`RESET_WINDOWS` windows later, is gated too and agrees with it on the pose error, the filter's
     covariance is widened by that error and the fix fused (:func:`evnav.nav.updates.evidence_agree`;
@@ -103,7 +104,7 @@ class Navigator:
         verify_sigma_m: float = 0.003,
         verify_pick_m: float = 0.015,
         verify_pick_margin: float = 0.05,
-        sight_share_min: float = 0.0,
+        sight_share_min: float = 0.8,
     ):
         if ekf.prediction == "thrust" and thrust_model is None:
             raise ValueError("the thrust prediction needs the thrust model of the commands")
