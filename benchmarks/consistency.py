@@ -52,7 +52,7 @@ def extract(log, summary) -> dict:
     return {"t": err["t"], "nees": err["nees"], "pos_err_O": err["pos_err_O"], "att_err_B": err["att_err_B"],
             "crb_pos_O": sig[:, IDX_P], "crb_att_B": sig[:, IDX_TH], "crb_shape_pos_O": sig_s[:, IDX_P],
             "crb_shape_att_B": sig_s[:, IDX_TH], "crb": compare(b, log, shape=bs),
-            "end_crb_shape_pos_var": bs.P_diag[-1][IDX_P]}
+            "end_crb_shape_pos_var": bs.P_diag[-1][IDX_P], "end_err_m": summary["nav"]["pos_err_final_m"]}
 
 
 def end_reach(extras: list[dict], radius_m: float, samples: int = 100_000) -> dict:
@@ -64,7 +64,7 @@ def end_reach(extras: list[dict], radius_m: float, samples: int = 100_000) -> di
     z = rng.standard_normal((samples, 3))
     var = np.array([x["end_crb_shape_pos_var"] for x in extras])
     p = np.array([np.mean(np.linalg.norm(z * np.sqrt(v), axis=1) <= radius_m) for v in var])
-    err = np.array([np.linalg.norm(np.asarray(x["pos_err_O"][-1], float)) for x in extras])
+    err = np.array([x["end_err_m"] for x in extras])  # the run summary's, as the campaign's bound judges it
     return {"radius_m": radius_m, "expected_within_at_bound": float(p.sum()), "p_min": float(p.min()),
             "p_max": float(p.max()), "p_all": float(np.prod(p)), "achieved_within": int(np.sum(err <= radius_m)),
             "crb_shape_end_rms_m": float(np.sqrt(np.mean(var.sum(axis=1)))),

@@ -106,8 +106,8 @@ def test_over_time_is_the_rms_over_runs_every_second():
 def test_end_reach_against_the_chi_distribution():
     """A bound of 1 mm per axis puts 3 mm (3 sigma of the 3-D norm's chi with 3 dof) within reach of
     P(chi_3 <= 3) = 0.9707 of the runs; a bound of 10 mm per axis, P(chi_3 <= 0.3) = 0.0070."""
-    runs = [{"end_crb_shape_pos_var": np.full(3, 1e-6), "pos_err_O": [[0.0, 0.0, 0.0], [0.002, 0.0, 0.0]]},
-            {"end_crb_shape_pos_var": np.full(3, 1e-4), "pos_err_O": [[0.0, 0.0, 0.0], [0.0, 0.004, 0.0]]}]
+    runs = [{"end_crb_shape_pos_var": np.full(3, 1e-6), "end_err_m": 0.002},
+            {"end_crb_shape_pos_var": np.full(3, 1e-4), "end_err_m": 0.004}]
     e = consistency.end_reach(runs, 3e-3)
     assert e["expected_within_at_bound"] == pytest.approx(0.9707 + 0.0070, abs=3e-3)
     assert e["p_all"] == pytest.approx(0.9707 * 0.0070, rel=0.1)

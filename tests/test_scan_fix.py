@@ -54,5 +54,5 @@ def test_a_match_whose_points_the_sensor_could_not_see_is_refused():
     wrong = _outcome(model, 0.017, sight_share_min=0.8)
     assert not isinstance(wrong.out, PoseFix) and wrong.out.reason.startswith("sight lines: 77%")
     assert "\n" not in wrong.out.reason
-    off = _outcome(model, 0.017)  # the default: not checked
+    off = _outcome(model, 0.017)  # scan_fix's own default (0; the navigator ships 0.8): not checked
     assert isinstance(off.out, PoseFix) and off.out.p_O[1] == pytest.approx(0.017, abs=1e-3)
