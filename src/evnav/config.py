@@ -151,6 +151,26 @@ class LaserConfig(_Model):
     dropouts_s: list[tuple[Float, Float]] = Field(
         default_factory=list, description="world: intervals [start, end] with no profiles [s]"
     )
+    lines: Int = Field(
+        1, ge=1, le=2,
+        description="laser lines: 1 the paper's rig; 2 a cross-hair rig, a second laser plane through the same "
+                    "laser end turned 90 deg about the look axis (fanning along x_S, its own camera on the +y_S "
+                    "side, each camera filtered to its own line) [-]",
+    )
+    line2_theta_deg: Float | None = Field(
+        None, gt=1.0, lt=60.0, description="the second line's calibrated theta (lines: 2); none: the first line's [deg]",
+    )
+    line2_d0_mm: Float | None = Field(
+        None, gt=50.0, lt=5000.0, description="the second line's calibrated d0 (lines: 2); none: the first line's [mm]",
+    )
+
+    @model_validator(mode="after")
+    def _second_line(self):
+        if self.lines == 1:
+            for k in ("line2_theta_deg", "line2_d0_mm"):
+                if getattr(self, k) is not None:
+                    raise ValueError(f"laser.{k} is set but laser.lines is 1 (a second line needs lines: 2)")
+        return self
 
 
 class VehicleConfig(_Model):

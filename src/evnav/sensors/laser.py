@@ -315,6 +315,44 @@ def simulate_profiles(rig: LaserRig, T_TS_list, scene, stripe_noise_px: float, r
             for t, a, b in zip(times, bounds[:-1], bounds[1:])]
 
 
+# The cross-hair rig (docs/sensor.md, "A second line"): a second laser plane through the same laser end A,
+# turned 90° about the look axis z_S. Its frame S2 is S turned +90° about z_S (columns: S2's axes in S), so
+# its plane x_S2 = 0 is y_S = 0, its fan spreads along x_S and its own camera sits on the +y_S side.
+C_S_S2 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+T_S_S2 = np.eye(4)
+T_S_S2[:3, :3] = C_S_S2
+for _a in (C_S_S2, T_S_S2):
+    _a.setflags(write=False)
+
+
+def cross_profile(first: LaserProfile, second: LaserProfile) -> LaserProfile:
+    """One cross-hair profile in S: the first line's points, then the second line's (measured in S2,
+    turned into S). ``pixel_v`` is the first camera's row, NaN on the second line (another camera's)."""
+    if first.t != second.t:
+        raise ValueError(f"cross_profile: the lines' times differ ({first.t!r} and {second.t!r} s)")
+    pts2 = second.pts_S @ C_S_S2.T
+    return LaserProfile(t=first.t, pts_S=np.concatenate([first.pts_S, pts2]),
+                        quality=np.concatenate([first.quality, second.quality]),
+                        pixel_v=np.concatenate([first.pixel_v, np.full(len(pts2), np.nan)]))
+
+
+def simulate_cross_profiles(rig: LaserRig, rig2: LaserRig, T_TS_list, scene, stripe_noise_px: float,
+                            rng: np.random.Generator, times) -> list[LaserProfile]:
+    """:func:`simulate_profiles` of the cross-hair rig: ``rig`` the first line (plane x_S = 0), ``rig2``
+    the second (plane x_S2 = 0 in S2 = S turned by ``T_S_S2``), merged by :func:`cross_profile`. Two
+    lines of one rig's optics are cast together (one ray cast for both)."""
+    T1 = [np.asarray(T, dtype=float) for T in T_TS_list]
+    T2 = [T @ T_S_S2 for T in T1]
+    K, times = len(T1), list(times)
+    if rig2 == rig:
+        both = simulate_profiles(rig, T1 + T2, scene, stripe_noise_px, rng, times + times)
+        first, second = both[:K], both[K:]
+    else:
+        first = simulate_profiles(rig, T1, scene, stripe_noise_px, rng, times)
+        second = simulate_profiles(rig2, T2, scene, stripe_noise_px, rng, times)
+    return [cross_profile(a, b) for a, b in zip(first, second)]
+
+
 def surface_hits(rig: LaserRig, T_TS, scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fan rays that hit a surface lit by the laser and seen by the camera:
     ``(rows, pts_S (N, 3), normals_S (N, 3))``, in fan order.

@@ -52,6 +52,7 @@ class Setup:
     truth0: TruthState
     imu: ImuSimulator
     rig: LaserRig
+    rig2: LaserRig | None  # the cross-hair rig's second line (laser.lines 2), else None
     T_BS: np.ndarray
     laser_rate_hz: float
     laser_simulation: str
@@ -98,6 +99,20 @@ def laser_rig(cfg: ScenarioConfig) -> LaserRig:
         return paper
     theta = np.radians(c.theta_deg) if c.theta_deg is not None else paper.theta_rad
     d0 = c.d0_mm * 1e-3 if c.d0_mm is not None else paper.d0_m
+    return LaserRig.from_theta_d0(theta, d0, focal_m=c.focal_mm * 1e-3)
+
+
+def laser_rig2(cfg: ScenarioConfig) -> LaserRig | None:
+    """The cross-hair rig's second line (``laser.lines: 2``): the first line's optics unless its own
+    calibration (``laser.line2_theta_deg``, ``laser.line2_d0_mm``) is given; None for one line."""
+    c = cfg.laser
+    if c.lines == 1:
+        return None
+    rig = laser_rig(cfg)
+    if c.line2_theta_deg is None and c.line2_d0_mm is None:
+        return rig
+    theta = np.radians(c.line2_theta_deg) if c.line2_theta_deg is not None else rig.theta_rad
+    d0 = c.line2_d0_mm * 1e-3 if c.line2_d0_mm is not None else rig.d0_m
     return LaserRig.from_theta_d0(theta, d0, focal_m=c.focal_mm * 1e-3)
 
 
@@ -251,7 +266,8 @@ def build(cfg: ScenarioConfig) -> Setup:
                                 thrust_model=thrust_model, control_period_s=period)
 
     return Setup(
-        asbuilt=surface, dynamics=dynamics, truth0=truth0, imu=ImuSimulator(spec, rng_imu), rig=rig, T_BS=T_BS,
+        asbuilt=surface, dynamics=dynamics, truth0=truth0, imu=ImuSimulator(spec, rng_imu), rig=rig, rig2=laser_rig2(cfg),
+        T_BS=T_BS,
         laser_rate_hz=cfg.laser.rate_hz, laser_simulation=cfg.laser.simulation, stripe_noise_px=cfg.laser.stripe_noise_px,
         laser_dropouts_s=[tuple(d) for d in cfg.laser.dropouts_s], rng_laser=rng_laser, vehicle=vehicle,
         thrust_scale=1.0 + cfg.vehicle.true_thrust_scale_error_pct * 1e-2 * rng_thrust.standard_normal(lay.n),

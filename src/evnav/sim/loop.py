@@ -20,7 +20,7 @@ from evnav.messages import IDX_BA, IDX_BG, IDX_P, IDX_TH, IDX_V, N_ERR
 from evnav.nav.eskf import error_state, nees
 from evnav.nav.strapdown import NominalState
 from evnav.sensors.imaging import image_profile
-from evnav.sensors.laser import simulate_profiles
+from evnav.sensors.laser import T_S_S2, cross_profile, simulate_cross_profiles, simulate_profiles
 from evnav.sim.build import Setup
 from evnav.sim.log import Recorder
 
@@ -257,11 +257,17 @@ def _record_model(rec: Recorder, s: Setup) -> None:
 
 
 def _profiles(s: Setup, pending) -> list:
-    """The laser profiles at the pending sensor poses, in time order."""
+    """The laser profiles at the pending sensor poses, in time order (both lines' points in one profile
+    for the cross-hair rig)."""
     if s.laser_simulation == "image":  # render, extract the stripe, triangulate (docs/sensor.md)
-        return [image_profile(s.rig, s.asbuilt, T_TS, s.rng_laser, t) for t, T_TS in pending]
-    return simulate_profiles(s.rig, [T for _, T in pending], s.asbuilt, s.stripe_noise_px, s.rng_laser,
-                             [t for t, _ in pending])
+        if s.rig2 is None:
+            return [image_profile(s.rig, s.asbuilt, T_TS, s.rng_laser, t) for t, T_TS in pending]
+        return [cross_profile(image_profile(s.rig, s.asbuilt, T_TS, s.rng_laser, t),
+                              image_profile(s.rig2, s.asbuilt, T_TS @ T_S_S2, s.rng_laser, t)) for t, T_TS in pending]
+    poses, times = [T for _, T in pending], [t for t, _ in pending]
+    if s.rig2 is None:
+        return simulate_profiles(s.rig, poses, s.asbuilt, s.stripe_noise_px, s.rng_laser, times)
+    return simulate_cross_profiles(s.rig, s.rig2, poses, s.asbuilt, s.stripe_noise_px, s.rng_laser, times)
 
 
 def record_fix(rec: Recorder, report, tap, t: float) -> None:
