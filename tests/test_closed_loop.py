@@ -73,6 +73,19 @@ def test_default_mission_short(margin):
 
 
 @pytest.mark.slow
+def test_cross_hair_rig_observes_the_pitch(margin):
+    """``laser.lines: 2`` (docs/sensor.md, the cross-hair rig): the second line, along the track, measures the
+    pitch in every profile, which one line sees only over the scan window's travel."""
+    r = run(parse_config({"duration_s": 60, "seed": 2, "laser": {"lines": 2}}), write=False)
+    s = _check_common(r, 60, margin, pos_inside=(0.95, 0.95, 0.75), att_inside=(0.95, 0.75, 0.95))
+    margin("NEES mean over 30-60 s", s["nav"]["nees_mean"], "<", 30.0)  # seen 8.97-13.93 on seeds 1-4
+    e = r.log["err"]
+    # the filter's pitch (y_B) sigma over 10-60 s: seen 0.303-0.317 deg with two lines on seeds 1-4,
+    # 0.475-0.483 with one (the regression: the second line lost)
+    margin("pitch sigma mean after 10 s [deg]", np.degrees(np.mean(e["sigma_att_B"][e["t"] > SETTLE_S, 1])), "<", 0.40)
+
+
+@pytest.mark.slow
 def test_iss_node2_pass_short(margin):
     cfg = parse_config({"duration_s": 40, "seed": 1,
                         "target": {"file": "src/evnav/data/iss/node2_harmony.stl", "units": "mm", "scale": 100}})

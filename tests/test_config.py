@@ -50,6 +50,8 @@ def test_defaults_are_the_default_mission():
         ({"laser": {"typo": 1}}, "laser.typo"),
         ({"control": {"rate_hz": 7}}, "control.rate_hz"),
         ({"laser": {"dropouts_s": [[50, 40]]}}, "dropouts_s"),
+        ({"laser": {"lines": 3}}, "laser.lines"),
+        ({"laser": {"line2_theta_deg": 12.0}}, "laser.line2_theta_deg is set but laser.lines is 1"),
     ],
 )
 def test_bad_settings_name_field_in_one_line(data, field):
@@ -100,6 +102,16 @@ def test_default_laser_settings_build_the_papers_rig():
     assert laser_rig(parse_config({})) == LaserRig.paper()
     other = laser_rig(parse_config({"laser": {"theta_deg": 14.0, "d0_mm": 550.0}}))
     assert abs(other.theta_rad - 0.24434609527920614) < 1e-12 and abs(other.d0_m - 0.55) < 1e-12
+
+
+def test_second_line_rig_is_the_first_unless_calibrated_apart():
+    from evnav.sim.build import laser_rig, laser_rig2
+
+    assert laser_rig2(parse_config({})) is None
+    cfg = parse_config({"laser": {"lines": 2}})
+    assert laser_rig2(cfg) == laser_rig(cfg)
+    own = laser_rig2(parse_config({"laser": {"lines": 2, "line2_d0_mm": 600.0}}))
+    assert abs(own.d0_m - 0.6) < 1e-12 and own.theta_rad == laser_rig(cfg).theta_rad
 
 
 # ---------------------------------------------------------------- renamed settings

@@ -263,3 +263,57 @@ def test_shape_model_fast_path_equals_the_duck_typed_scene():
     np.testing.assert_array_equal(rows, np.flatnonzero(np.isfinite(t_all)))
     np.testing.assert_array_equal(t, t_all[rows])
     np.testing.assert_array_equal(n, n_all[rows])
+
+
+def _pitched_T_TS(pitch_rad, height):
+    """Sensor looking down -z_T at a plane z_T = 0 from ``height``, tilted about y_S."""
+    C_TS = exp_so3(np.array([np.pi, 0.0, 0.0])) @ exp_so3(np.array([0.0, pitch_rad, 0.0]))
+    return transform(C_TS, np.array([0.0, 0.0, height]))
+
+
+def test_cross_rig_second_line_is_the_first_turned_about_the_look_axis():
+    """The cross-hair rig's second line lies in y_S = 0 and is the single-line profile of the sensor turned
+    +90° about z_S (bit for bit, noise-free), after the first line's points; both on the surface."""
+    from evnav.sensors.laser import C_S_S2, T_S_S2, simulate_cross_profiles
+
+    rig = LaserRig.paper()
+    T = _tilted_T_TS(0.2, 0.6)
+    plane = PlaneScene([0, 0, 1], 0.0)
+    (prof,) = simulate_cross_profiles(rig, rig, [T], plane, 0.0, np.random.default_rng(0), [1.5])
+    one = simulate_profile(rig, T, plane, 0.0, np.random.default_rng(0), 1.5)
+    two = simulate_profile(rig, T @ T_S_S2, plane, 0.0, np.random.default_rng(0), 1.5)
+    n1 = len(one.pts_S)
+    assert prof.t == 1.5 and n1 > 600 and len(two.pts_S) > 600 and len(prof.pts_S) == n1 + len(two.pts_S)
+    np.testing.assert_array_equal(prof.pts_S[:n1], one.pts_S)
+    np.testing.assert_array_equal(prof.pts_S[n1:], two.pts_S @ C_S_S2.T)
+    np.testing.assert_array_equal(prof.pixel_v[:n1], one.pixel_v)
+    assert np.isnan(prof.pixel_v[n1:]).all() and np.all(prof.quality == 1.0)
+    np.testing.assert_allclose(prof.pts_S[n1:, 1], 0.0, atol=1e-15)  # the second plane, y_S = 0
+    assert np.ptp(prof.pts_S[n1:, 0]) > 0.08  # fanning along x_S
+    p_T = prof.pts_S @ T[:3, :3].T + T[:3, 3]
+    np.testing.assert_allclose(p_T[:, 2], 0.0, atol=1e-12)
+
+
+def test_cross_rig_sees_the_pitch_the_single_line_cannot():
+    """A plate pitched about y_S: the first line (along y_S) reads one range, blind to the pitch; the
+    second reads the slope along x_S, tan(pitch). A second rig of its own calibration triangulates its
+    line with its own constants (separate casts), on the surface too."""
+    from evnav.sensors.laser import simulate_cross_profiles
+
+    rig = LaserRig.paper()
+    rig2 = LaserRig.from_theta_d0(rig.theta_rad * 1.05, rig.d0_m * 0.98, focal_m=rig.focal_m)
+    pitch = np.radians(3.0)
+    T = _pitched_T_TS(pitch, 0.6)
+    plane = PlaneScene([0, 0, 1], 0.0)
+    for r2 in (rig, rig2):
+        (prof,) = simulate_cross_profiles(rig, r2, [T], plane, 0.0, np.random.default_rng(0), [0.0])
+        on2 = np.isnan(prof.pixel_v)
+        first, second = prof.pts_S[~on2], prof.pts_S[on2]
+        assert len(first) > 600 and len(second) > 600
+        # first line: z_S varies with y_S only through the fan's obliquity, not with the pitch
+        slope1 = np.polyfit(first[:, 1], first[:, 2], 1)[0]
+        slope2 = np.polyfit(second[:, 0], second[:, 2], 1)[0]
+        assert abs(slope1) < 1e-9
+        assert abs(slope2) == pytest.approx(np.tan(pitch), rel=1e-6)
+        p_T = prof.pts_S @ T[:3, :3].T + T[:3, 3]
+        np.testing.assert_allclose(p_T[:, 2], 0.0, atol=1e-12)
