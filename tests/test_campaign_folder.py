@@ -48,6 +48,11 @@ def test_flatten_and_the_first_difference():
     assert first_difference(a, b) == "nav.verify_sigma_mm is 3.0 there, 0.0 here"
     assert first_difference(a, a) is None
     assert config_hash(a) != config_hash(b)
+    # a folder from before a setting existed: the same when the setting is at its default here
+    old = {**a, "laser": {k: v for k, v in a["laser"].items() if k != "lines"}}
+    assert first_difference(old, a) is None
+    two = flight_config(parse_config({"laser": {"lines": 2}}), seed=False)
+    assert first_difference(old, two) == "laser.lines is '(unset)' there, 2 here"
 
 
 def test_the_hash_leaves_out_seed_and_bounds_but_not_the_flight():

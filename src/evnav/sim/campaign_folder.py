@@ -10,8 +10,9 @@ Layout::
 
 A run is complete when its folder exists (run() renames it into place only once everything is
 written), its ``summary.json`` reads with its seed, and its ``config.yaml`` hashes to the config this
-campaign would fly for that seed. The bounds judge a run after the flight and are left out of the hash
-(changing them re-judges the runs without flying them again), as is the scenario's description.
+campaign would fly for that seed (or differs only by settings it predates, at their defaults here). The
+bounds judge a run after the flight and are left out of the hash (changing them re-judges the runs
+without flying them again), as is the scenario's description.
 """
 
 from __future__ import annotations
@@ -61,11 +62,23 @@ def flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
+def _defaults() -> dict:
+    """Every setting's default, flattened (the default mission's config)."""
+    return flatten(flight_config(ScenarioConfig()))
+
+
 def first_difference(there: dict, here: dict) -> str | None:
-    """The first setting that differs, as ``"nav.verify_sigma_mm is 3.0 there, 0.0 here"``."""
+    """The first setting that differs, as ``"nav.verify_sigma_mm is 3.0 there, 0.0 here"``. A setting
+    missing there that is at its default here is the same: a folder written before the setting existed
+    was flown as its default flies (a new setting's default keeps the old behaviour)."""
     a, b = flatten(there), flatten(here)
+    defaults = None
     for key in list(b) + [k for k in a if k not in b]:
         if a.get(key, "(unset)") != b.get(key, "(unset)"):
+            if key not in a:
+                defaults = _defaults() if defaults is None else defaults
+                if key in defaults and defaults[key] == b[key]:
+                    continue
             return f"{key} is {a.get(key, '(unset)')!r} there, {b.get(key, '(unset)')!r} here"
     return None
 
@@ -149,9 +162,12 @@ class CampaignFolder:
             raise ConfigError(f"{d}: incomplete run folder (no readable summary.json and config.yaml); "
                               "remove it to fly it again") from None
         want = flight_config(cfg)
-        if config_hash(flight_config(flown)) != config_hash(want) or summary.get("seed") != cfg.seed:
-            diff = first_difference(flight_config(flown), want) or f"seed {summary.get('seed')!r} in its summary"
-            raise ConfigError(f"{d} was flown with another config: {diff}")
+        if summary.get("seed") != cfg.seed:
+            raise ConfigError(f"{d} was flown with another config: seed {summary.get('seed')!r} in its summary")
+        if config_hash(flight_config(flown)) != config_hash(want):
+            diff = first_difference(flight_config(flown), want)
+            if diff:
+                raise ConfigError(f"{d} was flown with another config: {diff}")
         return summary
 
     def log(self, text: str) -> None:
