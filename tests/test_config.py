@@ -51,7 +51,7 @@ def test_defaults_are_the_default_mission():
         ({"control": {"rate_hz": 7}}, "control.rate_hz"),
         ({"laser": {"dropouts_s": [[50, 40]]}}, "dropouts_s"),
         ({"laser": {"lines": 3}}, "laser.lines"),
-        ({"laser": {"line2_theta_deg": 12.0}}, "laser.line2_theta_deg is set but laser.lines is 1"),
+        ({"laser": {"line2_theta_deg": 12.0}}, "laser: line2_theta_deg is set but lines is 1"),
     ],
 )
 def test_bad_settings_name_field_in_one_line(data, field):

@@ -169,7 +169,7 @@ class LaserConfig(_Model):
         if self.lines == 1:
             for k in ("line2_theta_deg", "line2_d0_mm"):
                 if getattr(self, k) is not None:
-                    raise ValueError(f"laser.{k} is set but laser.lines is 1 (a second line needs lines: 2)")
+                    raise ValueError(f"{k} is set but lines is 1 (a second line needs lines: 2)")
         return self
 
 
