@@ -88,6 +88,16 @@ def test_folder_claims_checks_and_finds_complete_runs(tmp_path):
         assert f.clean_stale() == [".s0004.abc123"] and not (f.runs / ".s0004.abc123").exists()
         with pytest.raises(ConfigError, match="holds another campaign: nav.gate_prob is 0.9999 there, 0.99 here"):
             f.claim(parse_config({"duration_s": 30, "nav": {"gate_prob": 0.99}}))
+        # a run flown before a setting existed (its config.yaml lacks it) is complete at that setting's default
+        old = yaml.safe_load(dump_config(parse_config({"duration_s": 30, "seed": 5})))
+        del old["laser"]["lines"]
+        d = f.run_dir(5)
+        d.mkdir()
+        (d / "config.yaml").write_text(yaml.safe_dump(old))
+        (d / "summary.json").write_text(json.dumps({"seed": 5, "nav": {}}))
+        assert f.completed(parse_config({"duration_s": 30, "seed": 5}))["seed"] == 5
+        with pytest.raises(ConfigError, match="laser.lines is '\\(unset\\)' there, 2 here"):
+            f.completed(parse_config({"duration_s": 30, "seed": 5, "laser": {"lines": 2}}))
 
 
 def test_folder_refuses_a_non_campaign_and_a_second_campaign_at_once(tmp_path):
