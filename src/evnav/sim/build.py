@@ -92,14 +92,19 @@ def laser_footprint(rig: LaserRig, T_BS: np.ndarray) -> LaserFootprint:
                           (rig.range_min_m, rig.range_max_m))
 
 
+def _rig(theta_deg: float | None, d0_mm: float | None, focal_mm: float) -> LaserRig:
+    """The rig of one line's calibration (θ [deg], d0 [mm]; none: the paper's) and focal length [mm]."""
+    paper = LaserRig.paper()
+    if theta_deg is None and d0_mm is None and np.isclose(focal_mm * 1e-3, paper.focal_m, rtol=1e-12, atol=0.0):
+        return paper
+    theta = np.radians(theta_deg) if theta_deg is not None else paper.theta_rad
+    d0 = d0_mm * 1e-3 if d0_mm is not None else paper.d0_m
+    return LaserRig.from_theta_d0(theta, d0, focal_m=focal_mm * 1e-3)
+
+
 def laser_rig(cfg: ScenarioConfig) -> LaserRig:
     c = cfg.laser
-    paper = LaserRig.paper()
-    if c.theta_deg is None and c.d0_mm is None and np.isclose(c.focal_mm * 1e-3, paper.focal_m, rtol=1e-12, atol=0.0):
-        return paper
-    theta = np.radians(c.theta_deg) if c.theta_deg is not None else paper.theta_rad
-    d0 = c.d0_mm * 1e-3 if c.d0_mm is not None else paper.d0_m
-    return LaserRig.from_theta_d0(theta, d0, focal_m=c.focal_mm * 1e-3)
+    return _rig(c.theta_deg, c.d0_mm, c.focal_mm)
 
 
 def laser_rig2(cfg: ScenarioConfig) -> LaserRig | None:
@@ -108,12 +113,8 @@ def laser_rig2(cfg: ScenarioConfig) -> LaserRig | None:
     c = cfg.laser
     if c.lines == 1:
         return None
-    rig = laser_rig(cfg)
-    if c.line2_theta_deg is None and c.line2_d0_mm is None:
-        return rig
-    theta = np.radians(c.line2_theta_deg) if c.line2_theta_deg is not None else rig.theta_rad
-    d0 = c.line2_d0_mm * 1e-3 if c.line2_d0_mm is not None else rig.d0_m
-    return LaserRig.from_theta_d0(theta, d0, focal_m=c.focal_mm * 1e-3)
+    return _rig(c.theta_deg if c.line2_theta_deg is None else c.line2_theta_deg,
+                c.d0_mm if c.line2_d0_mm is None else c.line2_d0_mm, c.focal_mm)
 
 
 def target_model(cfg: ScenarioConfig) -> tuple[ShapeModel, bool]:
@@ -267,8 +268,8 @@ def build(cfg: ScenarioConfig) -> Setup:
 
     return Setup(
         asbuilt=surface, dynamics=dynamics, truth0=truth0, imu=ImuSimulator(spec, rng_imu), rig=rig, rig2=laser_rig2(cfg),
-        T_BS=T_BS,
-        laser_rate_hz=cfg.laser.rate_hz, laser_simulation=cfg.laser.simulation, stripe_noise_px=cfg.laser.stripe_noise_px,
+        T_BS=T_BS, laser_rate_hz=cfg.laser.rate_hz, laser_simulation=cfg.laser.simulation,
+        stripe_noise_px=cfg.laser.stripe_noise_px,
         laser_dropouts_s=[tuple(d) for d in cfg.laser.dropouts_s], rng_laser=rng_laser, vehicle=vehicle,
         thrust_scale=1.0 + cfg.vehicle.true_thrust_scale_error_pct * 1e-2 * rng_thrust.standard_normal(lay.n),
         pulse_error=cfg.vehicle.true_pulse_error_pct * 1e-2, rng_thrust=rng_thrust,
